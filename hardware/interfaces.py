@@ -1,0 +1,76 @@
+"""Device interfaces that the control framework talks to, simulated or real.
+
+Units are in the method names. Every backend must pass
+:func:`hardware.conformance.check_devices`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+
+class XYStage(ABC):
+    """A motorised XY sample stage; positions are its own odometry (um)."""
+
+    @abstractmethod
+    def get_position_um(self) -> tuple[float, float]: ...
+
+    @abstractmethod
+    def set_position_um(self, x_um: float, y_um: float) -> float:
+        """Start an absolute move; returns the expected move duration (s), settling included."""
+
+    def set_relative_position_um(self, dx_um: float, dy_um: float) -> float:
+        x, y = self.get_position_um()
+        return self.set_position_um(x + dx_um, y + dy_um)
+
+    @abstractmethod
+    def is_busy(self) -> bool: ...
+
+    @abstractmethod
+    def get_limits_um(self) -> tuple[float, float, float, float]:
+        """(x_min, y_min, x_max, y_max) of reachable positions."""
+
+
+class Projector(ABC):
+    """A DMD light projector; light patterns are drawn in DMD pixels."""
+
+    @abstractmethod
+    def get_resolution_px(self) -> tuple[int, int]:
+        """(width, height) of the DMD."""
+
+    @abstractmethod
+    def show_patterns_px(self, uv_px: np.ndarray, theta_rad: np.ndarray, radius_px: float) -> None:
+        """Show one ring pattern per row of ``uv_px`` (DMD pixels); an empty array shows nothing."""
+
+
+class FieldGenerator(ABC):
+    """The function generator that drives the OET electrodes."""
+
+    @abstractmethod
+    def set_output(self, on: bool) -> None: ...
+
+    @abstractmethod
+    def get_output(self) -> bool: ...
+
+    @abstractmethod
+    def set_frequency_hz(self, frequency_hz: float) -> None: ...
+
+    @abstractmethod
+    def set_amplitude_vpp(self, amplitude_vpp: float) -> None: ...
+
+
+class PoseSensor(ABC):
+    """Simulated-only ground truth: what a perfect detector would report (paper IV-A).
+
+    Real rigs have no such device; the vision pipeline replaces it.
+    """
+
+    @abstractmethod
+    def oem_poses_um(self) -> tuple[np.ndarray, np.ndarray]:
+        """(xy (n, 2) in device-map um, theta (n,)) of every OEM on the device."""
+
+    @abstractmethod
+    def device_obstacles(self) -> tuple[np.ndarray, float]:
+        """(bool obstacle raster, resolution um) of the static device map."""

@@ -1,0 +1,224 @@
+"""Typed, frozen scenario models (pydantic v2) for oemtwin scenario files (TOML).
+
+Every field carries its unit in its name. Unknown keys are errors, so that a
+misspelt key is never silently ignored. Ranges are given as ``[low, high]``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegativeFloat = Annotated[float, Field(ge=0)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+def _check_range(value: tuple[float, float], name: str) -> None:
+    if value[0] > value[1]:
+        raise ValueError(f"{name}: low {value[0]} is above high {value[1]}")
+
+
+class MapConfig(_Model):
+    """The device map: a binary obstacle map generated from the run's seed."""
+
+    width_mm: PositiveFloat
+    height_mm: PositiveFloat
+    resolution_um: PositiveFloat = Field(
+        6.48, description="labeled-map pixel size (1/4 of the camera resolution, III-E)"
+    )
+    edge_width_um: NonNegativeFloat = 150.0
+    static_bars: Annotated[int, Field(ge=0)] = 10
+    static_blobs: Annotated[int, Field(ge=0)] = 20
+    bar_width_um: tuple[PositiveFloat, PositiveFloat] = (150.0, 400.0)
+    bar_length_um: tuple[PositiveFloat, PositiveFloat] = (1000.0, 4000.0)
+    blob_diameter_um: tuple[PositiveFloat, PositiveFloat] = (150.0, 700.0)
+
+    @model_validator(mode="after")
+    def _ranges(self) -> MapConfig:
+        _check_range(self.bar_width_um, "bar_width_um")
+        _check_range(self.bar_length_um, "bar_length_um")
+        _check_range(self.blob_diameter_um, "blob_diameter_um")
+        return self
+
+
+class OpticsConfig(_Model):
+    """Camera sensor and projector field (III-B): the projector field lies inside the camera's."""
+
+    sensor_width_px: Annotated[int, Field(gt=0)] = 2048
+    sensor_height_px: Annotated[int, Field(gt=0)] = 2048
+    pixel_size_um: PositiveFloat = 1.62
+    projector_field_width_um: PositiveFloat = 3000.0
+    projector_field_height_um: PositiveFloat = 1700.0
+    dmd_width_px: Annotated[int, Field(gt=0)] = 1920
+    dmd_height_px: Annotated[int, Field(gt=0)] = 1080
+
+    @property
+    def camera_field_width_um(self) -> float:
+        return self.sensor_width_px * self.pixel_size_um
+
+    @property
+    def camera_field_height_um(self) -> float:
+        return self.sensor_height_px * self.pixel_size_um
+
+    @model_validator(mode="after")
+    def _projector_inside_camera(self) -> OpticsConfig:
+        if self.projector_field_width_um > self.camera_field_width_um:
+            raise ValueError(
+                f"projector_field_width_um {self.projector_field_width_um} exceeds the camera "
+                f"field width {self.camera_field_width_um:.1f} um"
+            )
+        if self.projector_field_height_um > self.camera_field_height_um:
+            raise ValueError(
+                f"projector_field_height_um {self.projector_field_height_um} exceeds the camera "
+                f"field height {self.camera_field_height_um:.1f} um"
+            )
+        return self
+
+
+class MotionLimits(_Model):
+    """Limits of a movable object (III-H): the a+, s+, a_theta+ and s_theta+ of eqs. (1)-(2)."""
+
+    max_acceleration_mm_s2: PositiveFloat
+    max_speed_mm_s: PositiveFloat
+    max_angular_acceleration_rad_s2: PositiveFloat
+    max_angular_speed_rad_s: PositiveFloat
+
+
+class OemConfig(MotionLimits):
+    count: Annotated[int, Field(ge=1, le=200)]
+    outer_diameter_um: PositiveFloat = 200.0
+    pattern_diameter_um: PositiveFloat = 250.0
+    cargo_capacity: Annotated[int, Field(ge=1)] = 1
+    path_radius_um: PositiveFloat = Field(200.0, description="r_t of Path-following (III-H4)")
+    allow_reverse: bool = True
+
+    @property
+    def clearance_radius_um(self) -> float:
+        """Half the maximum diameter of the OEM and its light pattern (III-F1)."""
+        return max(self.outer_diameter_um, self.pattern_diameter_um) / 2.0
+
+
+class TargetConfig(_Model):
+    count: Annotated[int, Field(ge=0, le=1000)]
+    capture_radius_um: PositiveFloat = 40.0
+
+
+class MovingObstacleConfig(MotionLimits):
+    count: Annotated[int, Field(ge=0, le=2000)]
+    wander_rate: NonNegativeFloat = Field(0.02, description="w_r: rad for angles, mm/s^2 for magnitudes")
+    wander_strength_mm_s2: NonNegativeFloat = Field(0.1, description="w_s")
+    cell_fraction: Annotated[float, Field(ge=0, le=1)] = 0.5
+    cell_diameter_um: tuple[PositiveFloat, PositiveFloat] = (15.0, 40.0)
+    debris_size_um: tuple[PositiveFloat, PositiveFloat] = (20.0, 80.0)
+
+    @model_validator(mode="after")
+    def _ranges(self) -> MovingObstacleConfig:
+        _check_range(self.cell_diameter_um, "cell_diameter_um")
+        _check_range(self.debris_size_um, "debris_size_um")
+        return self
+
+
+class StageConfig(_Model):
+    max_acceleration_mm_s2: PositiveFloat
+    max_speed_mm_s: PositiveFloat
+    settle_time_s: NonNegativeFloat = 0.2
+    candidate_count: Annotated[int, Field(ge=1)] = 24
+    min_gain: NonNegativeFloat = Field(
+        0.05, description="relative improvement a candidate needs before the stage moves"
+    )
+
+
+class Area(_Model):
+    center_mm: tuple[float, float]
+    size_mm: tuple[PositiveFloat, PositiveFloat]
+
+
+class ParkingArea(Area):
+    slot_spacing_um: PositiveFloat = 700.0
+
+
+class AreasConfig(_Model):
+    dropoff: Area
+    parking: ParkingArea
+
+
+class ModuleConfig(_Model):
+    rate_hz: PositiveFloat
+    latency_s: NonNegativeFloat = Field(0.0, description="simulated compute latency")
+
+
+class ModulesConfig(_Model):
+    """Module rates (III-I; IV: path-finding 2 Hz, stage motion planning 0.2 Hz)."""
+
+    kinematics: ModuleConfig = ModuleConfig(rate_hz=500.0)
+    perception: ModuleConfig = ModuleConfig(rate_hz=8.0)
+    task: ModuleConfig = ModuleConfig(rate_hz=8.0)
+    pathfinding: ModuleConfig = ModuleConfig(rate_hz=2.0)
+    stage_planning: ModuleConfig = ModuleConfig(rate_hz=0.2)
+
+
+class PathfindingConfig(_Model):
+    roadmap_milestones: Annotated[int, Field(ge=10)] = 3000
+    connect_neighbours: Annotated[int, Field(ge=1)] = 12
+
+
+class FailureConfig(_Model):
+    """Thresholds of the documented failure rules (see twin/task.py)."""
+
+    stall_timeout_s: PositiveFloat = 240.0
+    progress_um: PositiveFloat = 50.0
+    fov_wait_timeout_s: PositiveFloat = 900.0
+    unstable_travel_um: PositiveFloat = 2000.0
+    park_tolerance_um: PositiveFloat = 20.0
+
+
+class EngineConfig(_Model):
+    tick_hz: PositiveFloat = Field(1000.0, description="every module period is a whole number of ticks")
+    record_hz: PositiveFloat = 1.0
+    progress_every_s: PositiveFloat = 60.0
+
+
+class Scenario(_Model):
+    """One scenario file, validated."""
+
+    name: str
+    description: str = ""
+    time_limit_s: PositiveFloat
+    physics: Literal["kinematic"] = "kinematic"
+    perception: Literal["truth"] = "truth"
+    map: MapConfig
+    optics: OpticsConfig = OpticsConfig()
+    oems: OemConfig
+    targets: TargetConfig
+    moving_obstacles: MovingObstacleConfig
+    stage: StageConfig
+    areas: AreasConfig
+    modules: ModulesConfig = ModulesConfig()
+    pathfinding: PathfindingConfig = PathfindingConfig()
+    failure: FailureConfig = FailureConfig()
+    engine: EngineConfig = EngineConfig()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        for name in type(self.modules).model_fields:
+            module: ModuleConfig = getattr(self.modules, name)
+            ticks = self.engine.tick_hz / module.rate_hz
+            if abs(ticks - round(ticks)) > 1e-9 or round(ticks) < 1:
+                raise ValueError(
+                    f"modules.{name}.rate_hz {module.rate_hz} does not divide "
+                    f"engine.tick_hz {self.engine.tick_hz} into whole ticks"
+                )
+        for name in ("dropoff", "parking"):
+            area: Area = getattr(self.areas, name)
+            half_w, half_h = area.size_mm[0] / 2, area.size_mm[1] / 2
+            cx, cy = area.center_mm
+            if cx - half_w < 0 or cy - half_h < 0 or cx + half_w > self.map.width_mm or (
+                cy + half_h > self.map.height_mm
+            ):
+                raise ValueError(f"areas.{name} does not lie inside the map")
+        return self

@@ -1,0 +1,426 @@
+"""The control framework of one run: initialisation (III-I1) and its concurrent modules.
+
+Modules, in their tie-break order at a shared tick: perception, task,
+path-finding, kinematics, recorder; stage motion planning is its own process
+because a move blocks (every other module pauses and the field is off,
+III-I). The controller talks only to device interfaces (``hardware``).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Generator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hardware.interfaces import FieldGenerator, PoseSensor, Projector, XYStage
+from scenarios.schema import Scenario
+from twin.engine import Scheduler
+from twin.mapping import LabeledMap
+from twin.planning.assignment import assign_targets
+from twin.planning.pathfinding import Discs, PathFinder
+from twin.planning.stage_motion import OperatingSpace, plan_stage
+from twin.registry import Movers, WanderDraws
+from twin.steering import kinematics_step
+from twin.task import Box, OemTask, Phase, classify_stall, parking_slots
+
+# SeedSequence spawn keys of the control framework's random streams (physics uses 100+).
+STREAM_ROADMAP = 201
+STREAM_TARGETS = 202
+STREAM_OBSTACLES = 203
+STREAM_WANDER = 204
+
+
+def stream(seed: int, *key: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+
+
+@dataclass
+class Devices:
+    stage: XYStage
+    projector: Projector
+    field: FieldGenerator
+    pose_sensor: PoseSensor
+
+
+class EventLog:
+    """Task events in simulated time (events.jsonl)."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict[str, Any]] = []
+
+    def add(self, t_s: float, kind: str, **fields: Any) -> None:
+        self.rows.append({"t_s": round(t_s, 6), "event": kind, **fields})
+
+
+class Controller:
+    def __init__(self, scenario: Scenario, seed: int, devices: Devices, scheduler: Scheduler,
+                 progress: bool = False) -> None:
+        self.scenario = scenario
+        self.seed = seed
+        self.devices = devices
+        self.scheduler = scheduler
+        self.events = EventLog()
+        self.progress = progress
+        self.query_count = 0
+        self.query_failures = 0
+        self.stage_moves = 0
+        self.trajectory_rows: list[tuple[float, int, float, float, float]] = []
+        self.end_s: float | None = None
+        self._initialise()
+
+    # ------------------------------------------------------------------ init (III-I1)
+    def _initialise(self) -> None:
+        sc = self.scenario
+        obstacles, resolution = self.devices.pose_sensor.device_obstacles()
+        self.map = LabeledMap.from_obstacles(obstacles, resolution)
+        oem_xy, oem_theta = self.devices.pose_sensor.oem_poses_um()
+        self.oem_xy = oem_xy.copy()
+        self.oem_radius_um = sc.oems.outer_diameter_um / 2
+        self.clearance_radius_um = sc.oems.clearance_radius_um
+        self.pathfinder = PathFinder(self.map.clearance_um, resolution, self.clearance_radius_um,
+                                     sc.pathfinding.roadmap_milestones,
+                                     sc.pathfinding.connect_neighbours,
+                                     stream(self.seed, STREAM_ROADMAP))
+        self.dropoff = Box.around(sc.areas.dropoff.center_mm, sc.areas.dropoff.size_mm)
+        self.parking = Box.around(sc.areas.parking.center_mm, sc.areas.parking.size_mm)
+        self.slots = parking_slots(self.parking, sc.areas.parking.slot_spacing_um,
+                                   self.clearance_radius_um)
+        self.slot_taken = np.zeros(len(self.slots), bool)
+        keep_out = [self.dropoff.as_tuple(), self.parking.as_tuple()]
+        region = self.map.free_region(self.clearance_radius_um, seed_xy_um=oem_xy)
+        self.targets_xy = self.map.sample_free_points(
+            region, sc.targets.count, stream(self.seed, STREAM_TARGETS), oem_xy,
+            4 * self.clearance_radius_um, keep_out)
+        # target state: 0 free, 1 assigned, 2 collected, 3 released
+        self.target_state = np.zeros(len(self.targets_xy), np.int64)
+        mo = sc.moving_obstacles
+        rng = stream(self.seed, STREAM_OBSTACLES)
+        is_cell = rng.uniform(size=mo.count) < mo.cell_fraction
+        semi_axes = np.empty((mo.count, 2))
+        for k in range(mo.count):
+            if is_cell[k]:  # round-ish cells
+                d = rng.uniform(*mo.cell_diameter_um)
+                semi_axes[k] = d / 2, d / 2 * rng.uniform(0.8, 1.0)
+            else:  # elongated debris
+                d = rng.uniform(*mo.debris_size_um)
+                semi_axes[k] = d / 2, d / 2 * rng.uniform(0.3, 0.8)
+        obstacle_xy = self.map.sample_free_points(
+            region, mo.count, rng, np.vstack([oem_xy, self.targets_xy]),
+            self.clearance_radius_um + float(semi_axes.max(initial=0)) + 20, [])
+        obstacle_theta = rng.uniform(-np.pi, np.pi, mo.count)
+        self.movers = Movers.build(
+            oem_xy, oem_theta,
+            (sc.oems.max_acceleration_mm_s2 * 1e3, sc.oems.max_speed_mm_s * 1e3,
+             sc.oems.max_angular_acceleration_rad_s2, sc.oems.max_angular_speed_rad_s),
+            self.oem_radius_um, sc.oems.path_radius_um, sc.oems.allow_reverse,
+            obstacle_xy, obstacle_theta, semi_axes,
+            (mo.max_acceleration_mm_s2 * 1e3, mo.max_speed_mm_s * 1e3,
+             mo.max_angular_acceleration_rad_s2, mo.max_angular_speed_rad_s))
+        self.wander = WanderDraws([stream(self.seed, STREAM_WANDER, k) for k in range(mo.count)],
+                                  len(self.movers.pos), self.movers.n_oems)
+        optics = sc.optics
+        pattern_radius = sc.oems.pattern_diameter_um / 2
+        self.space = OperatingSpace(optics.projector_field_width_um / 2 - pattern_radius,
+                                    optics.projector_field_height_um / 2 - pattern_radius)
+        self.stage_xy = np.asarray(self.devices.stage.get_position_um(), float)
+        self.box = self.space.box(self.stage_xy)
+        dmd = self.devices.projector.get_resolution_px()
+        self.dmd_centre = np.array(dmd, float) / 2
+        self.um_per_dmd_px = np.array([optics.projector_field_width_um / dmd[0],
+                                       optics.projector_field_height_um / dmd[1]])
+        self.pattern_radius_px = pattern_radius / float(self.um_per_dmd_px.mean())
+        self.dt_s = 1.0 / sc.modules.kinematics.rate_hz
+        self.tasks = [OemTask() for _ in range(len(oem_xy))]
+        self._assign_initial_targets()
+        self.devices.field.set_output(True)
+
+    def _assign_initial_targets(self) -> None:
+        """OR-Tools assignment on path lengths (III-F2), then the first destinations."""
+        n_oems, n_targets = len(self.oem_xy), len(self.targets_xy)
+        cost = np.full((n_oems, n_targets), np.inf)
+        for i in range(n_oems):
+            for j in range(n_targets):
+                path = self.pathfinder.plan(self.oem_xy[i], self.targets_xy[j], Discs.empty())
+                cost[i, j] = self.pathfinder.path_length_um(path)
+        pairs = dict(assign_targets(cost))
+        for i, task in enumerate(self.tasks):
+            if i in pairs:
+                self._send_to_target(i, pairs[i], 0.0)
+            else:
+                self._send_to_parking(i, 0.0)
+        self.events.add(0.0, "assignment", pairs=[[i, j] for i, j in sorted(pairs.items())])
+
+    # ------------------------------------------------------------------ task transitions
+    def _send_to_target(self, oem: int, target: int, now_s: float) -> None:
+        task = self.tasks[oem]
+        task.phase = Phase.TO_TARGET
+        task.target = target
+        self.target_state[target] = 1
+        task.new_destination(self.targets_xy[target], now_s)
+        self.events.add(now_s, "assigned", oem=oem, target=target)
+
+    def _send_to_dropoff(self, oem: int, now_s: float) -> None:
+        task = self.tasks[oem]
+        task.phase = Phase.TO_DROPOFF
+        task.target = -1
+        inner = self.dropoff.shrunk(self.clearance_radius_um)
+        task.new_destination(inner.nearest_point(self.oem_xy[oem]), now_s)
+
+    def _send_to_parking(self, oem: int, now_s: float) -> None:
+        task = self.tasks[oem]
+        task.phase = Phase.TO_PARKING
+        task.target = -1
+        free = np.flatnonzero(~self.slot_taken)
+        if len(free) == 0:
+            slot_xy = self.parking.shrunk(self.clearance_radius_um).nearest_point(self.oem_xy[oem])
+        else:
+            slot = int(free[np.argmin(np.linalg.norm(self.slots[free] - self.oem_xy[oem], axis=1))])
+            self.slot_taken[slot] = True
+            task.slot = slot
+            slot_xy = self.slots[slot]
+        task.new_destination(slot_xy, now_s)
+
+    def _closest_free_target(self, oem: int) -> int | None:
+        free = np.flatnonzero(self.target_state == 0)
+        if len(free) == 0:
+            return None
+        gaps = np.linalg.norm(self.targets_xy[free] - self.oem_xy[oem], axis=1)
+        return int(free[np.argmin(gaps)])
+
+    def _next_after_cargo_change(self, oem: int, now_s: float) -> None:
+        task = self.tasks[oem]
+        nearest = self._closest_free_target(oem)
+        if nearest is not None and len(task.cargo) < self.scenario.oems.cargo_capacity:
+            self._send_to_target(oem, nearest, now_s)
+        elif task.cargo:
+            self._send_to_dropoff(oem, now_s)
+        else:
+            self._send_to_parking(oem, now_s)
+
+    def _fail(self, oem: int, cause: str, now_s: float) -> None:
+        task = self.tasks[oem]
+        if task.target >= 0 and self.target_state[task.target] == 1:
+            self.target_state[task.target] = 0
+        if task.slot >= 0:
+            self.slot_taken[task.slot] = False
+        task.phase = Phase.FAILED
+        task.failure_cause = cause
+        task.finished_s = now_s
+        self.movers.enabled[oem] = False
+        self.movers.set_path(oem, None)
+        self.events.add(now_s, "failure", oem=oem, cause=cause)
+
+    # ------------------------------------------------------------------ modules
+    def perception_step(self, now_s: float) -> Callable[[], None]:
+        """Ground-truth perception (the paper's simulation): OEM poses from the pose sensor."""
+        xy, _theta = self.devices.pose_sensor.oem_poses_um()
+
+        def apply() -> None:
+            self.oem_xy = xy
+
+        return apply
+
+    def task_step(self, now_s: float) -> Callable[[], None] | None:
+        sc = self.scenario
+        dt_s = 1.0 / sc.modules.task.rate_hz
+        for i, task in enumerate(self.tasks):
+            if not task.active:
+                continue
+            xy = self.oem_xy[i]
+            if task.phase is Phase.TO_TARGET:
+                if np.linalg.norm(xy - self.targets_xy[task.target]) <= sc.targets.capture_radius_um:
+                    self.target_state[task.target] = 2
+                    task.cargo.append(task.target)
+                    task.collected += 1
+                    self.events.add(now_s, "pick_up", oem=i, target=task.target)
+                    self._next_after_cargo_change(i, now_s)
+                    continue
+            elif task.phase is Phase.TO_DROPOFF:
+                if self.dropoff.contains(xy):
+                    for target in task.cargo:
+                        self.target_state[target] = 3
+                    task.released += len(task.cargo)
+                    self.events.add(now_s, "release", oem=i, targets=list(task.cargo))
+                    task.cargo = []
+                    self._next_after_cargo_change(i, now_s)
+                    continue
+            elif task.phase is Phase.TO_PARKING:
+                if (np.linalg.norm(xy - task.destination_um) <= sc.failure.park_tolerance_um
+                        and np.hypot(*self.movers.vel[i]) < 1e-6):
+                    task.phase = Phase.PARKED
+                    task.finished_s = now_s
+                    self.movers.enabled[i] = False
+                    self.movers.set_path(i, None)
+                    self.events.add(now_s, "parked", oem=i, slot=task.slot)
+                    continue
+            self._watch_progress(i, task, now_s, dt_s)
+        if not any(task.active for task in self.tasks):
+            self.end_s = now_s
+            self.scheduler.finish()
+        return None
+
+    def _watch_progress(self, i: int, task: OemTask, now_s: float, dt_s: float) -> None:
+        """Failure rules of :mod:`twin.task`."""
+        rules = self.scenario.failure
+        path = self.movers.path_of(i)
+        remaining = (self.pathfinder.path_length_um(path) if path is not None
+                     else float(np.linalg.norm(self.oem_xy[i] - task.destination_um)))
+        if remaining < task.best_remaining_um - rules.progress_um:
+            task.best_remaining_um = remaining
+            task.last_progress_s = now_s
+            task.travelled_since_progress_um = 0.0
+            task.outside_since_progress_s = 0.0
+            return
+        task.travelled_since_progress_um += float(np.hypot(*self.movers.vel[i])) * dt_s
+        box = self.box
+        inside = box[0] <= self.oem_xy[i][0] <= box[2] and box[1] <= self.oem_xy[i][1] <= box[3]
+        if not inside:
+            task.outside_since_progress_s += dt_s
+        stalled_s = now_s - task.last_progress_s
+        outside = task.outside_since_progress_s > 0.5 * stalled_s
+        if (outside and stalled_s > rules.fov_wait_timeout_s) or (
+                not outside and stalled_s > rules.stall_timeout_s):
+            self._fail(i, classify_stall(task, now_s, rules.unstable_travel_um), now_s)
+
+    def pathfinding_step(self, now_s: float) -> Callable[[], None]:
+        """Replan every active OEM among moving obstacles and the other OEMs (III-F1)."""
+        m = self.movers
+        n_oems = m.n_oems
+        moving = Discs(m.pos[n_oems:].copy(), m.radius[n_oems:].copy())
+        blocked_moving = self.pathfinder.blocked_edges(moving)
+        oem_discs = [Discs(self.oem_xy[k:k + 1], np.array([self.oem_radius_um]))
+                     for k in range(n_oems)]
+        blocked_by_oem = [self.pathfinder.blocked_edges(d) for d in oem_discs]
+        plans: dict[int, np.ndarray | None] = {}
+        for i, task in enumerate(self.tasks):
+            if not task.active:
+                continue
+            others = [k for k in range(n_oems) if k != i]
+            discs = Discs(np.vstack([moving.xy_um, self.oem_xy[others]]),
+                          np.concatenate([moving.radius_um, np.full(len(others), self.oem_radius_um)]))
+            blocked = blocked_moving.copy()
+            for k in others:
+                blocked |= blocked_by_oem[k]
+            plans[i] = self.pathfinder.plan(self.oem_xy[i], task.destination_um, discs, blocked)
+
+        def apply() -> None:
+            for i, path in plans.items():
+                self.query_count += 1
+                if path is None:
+                    self.query_failures += 1
+                else:
+                    m.set_path(i, path)
+
+        return apply
+
+    def kinematics_step(self, now_s: float) -> None:
+        m = self.movers
+        sc = self.scenario
+        index = self.wander.next_index()
+        kinematics_step(self.dt_s, m.pos, m.theta, m.vel, m.omega, m.acc, m.a_max, m.s_max,
+                        m.alpha_max, m.omega_max, m.radius, m.kind, m.enabled, m.bounded, self.box,
+                        m.allow_reverse, m.paths, m.path_len, m.path_node, m.path_radius,
+                        self.map.clearance_um, self.map.resolution_um, self.wander.block, index,
+                        sc.moving_obstacles.wander_rate * 1e3,
+                        sc.moving_obstacles.wander_strength_mm_s2 * 1e3, m.travelled)
+        self._show_patterns()
+        return None
+
+    def _show_patterns(self) -> None:
+        m = self.movers
+        xy = m.pos[: m.n_oems]
+        box = self.box
+        lit = ((xy[:, 0] >= box[0]) & (xy[:, 0] <= box[2]) & (xy[:, 1] >= box[1])
+               & (xy[:, 1] <= box[3]))
+        uv = (xy[lit] - self.stage_xy) / self.um_per_dmd_px + self.dmd_centre
+        self.devices.projector.show_patterns_px(uv, m.theta[: m.n_oems][lit], self.pattern_radius_px)
+
+    def record_step(self, now_s: float) -> None:
+        t = round(now_s, 6)
+        for i in range(self.movers.n_oems):
+            x, y = self.oem_xy[i]
+            self.trajectory_rows.append((t, i, float(x), float(y), float(self.movers.theta[i])))
+        if self.progress and self.scenario.engine.progress_every_s > 0:
+            every = self.scenario.engine.progress_every_s
+            if int(now_s / every) != int((now_s - 1.0 / self.scenario.engine.record_hz) / every):
+                done = sum(not task.active for task in self.tasks)
+                print(f"  t={now_s:7.1f} s  finished {done}/{len(self.tasks)}", file=sys.stderr)
+        return None
+
+    def stage_process(self) -> Generator[Any, Any, None]:
+        """Stage motion planning (III-G) at its rate; a move pauses all modules, field off."""
+        sc = self.scenario
+        period_s = 1.0 / sc.modules.stage_planning.rate_hz
+        timing = self.scheduler.timings["stage_planning"]
+        speeds = np.full(self.movers.n_oems, sc.oems.max_speed_mm_s * 1e3)
+        k = 0
+        while True:
+            started = time.perf_counter()  # wall time feeds timing.json only
+            paths, path_speeds = [], []
+            for i, task in enumerate(self.tasks):
+                path = self.movers.path_of(i) if task.active else None
+                if path is not None:
+                    paths.append(path)
+                    path_speeds.append(speeds[i])
+            target = plan_stage(paths, np.asarray(path_speeds), self.stage_xy, self.space,
+                                sc.stage.max_speed_mm_s * 1e3, self.devices.stage.get_limits_um(),
+                                sc.stage.candidate_count, sc.stage.min_gain)
+            timing.calls += 1
+            timing.wall_s += time.perf_counter() - started
+            if target is not None:
+                now = self.scheduler.now_s()
+                self.scheduler.paused = True
+                self.devices.field.set_output(False)
+                self.devices.projector.show_patterns_px(np.zeros((0, 2)), np.zeros(0), 0.0)
+                duration = self.devices.stage.set_position_um(float(target[0]), float(target[1]))
+                self.movers.vel[: self.movers.n_oems] = 0.0
+                yield self.scheduler.wait(duration, priority=0)
+                while self.devices.stage.is_busy():
+                    yield self.scheduler.wait(1.0 / self.scheduler.tick_hz, priority=0)
+                self.stage_xy = np.asarray(self.devices.stage.get_position_um(), float)
+                self.box = self.space.box(self.stage_xy)
+                self.devices.field.set_output(True)
+                self.scheduler.paused = False
+                self.stage_moves += 1
+                self.events.add(now, "stage_move", to_um=[round(float(v), 3) for v in target],
+                                duration_s=round(duration, 6))
+            k += 1
+            delay_s = k * period_s - self.scheduler.now_s()
+            if delay_s <= 0:
+                k = int(self.scheduler.now_s() / period_s) + 1
+                delay_s = k * period_s - self.scheduler.now_s()
+            yield self.scheduler.wait(delay_s, priority=0)
+
+    def attach(self) -> None:
+        """Register every module with the scheduler at its configured rate."""
+        sc = self.scenario.modules
+        s = self.scheduler
+        s.add(_Named("perception", self.perception_step), sc.perception.rate_hz,
+              sc.perception.latency_s)
+        s.add(_Named("task", self.task_step), sc.task.rate_hz, sc.task.latency_s)
+        s.add(_Named("pathfinding", self.pathfinding_step), sc.pathfinding.rate_hz,
+              sc.pathfinding.latency_s)
+        s.add(_Named("kinematics", self.kinematics_step), sc.kinematics.rate_hz,
+              sc.kinematics.latency_s)
+        s.add(_Named("recorder", self.record_step), self.scenario.engine.record_hz,
+              runs_during_stage_motion=True)
+        s.add_process("stage_planning", self.stage_process)
+
+    def finalise(self, end_s: float) -> None:
+        """At the time limit every unfinished OEM fails by the classification rules."""
+        for i, task in enumerate(self.tasks):
+            if task.active:
+                self._fail(i, classify_stall(task, end_s, self.scenario.failure.unstable_travel_um),
+                           end_s)
+        if self.end_s is None:
+            self.end_s = end_s
+
+
+@dataclass
+class _Named:
+    name: str
+    step: Callable[[float], Callable[[], None] | None]

@@ -1,0 +1,326 @@
+"""OEM path-finding (III-F1): PRM* (OMPL) over the free space S_f of the labeled map.
+
+S_f is the clearance (distance transform) of the obstacle space thresholded at
+half the maximum diameter of an OEM and its light pattern. The static part is
+a roadmap grown once per run by OMPL's PRM* with a count-based termination and
+a sampler fed by the run's own generator, so the roadmap depends only on the
+map and the seed (never on wall time or on what ran before in the process).
+Moving obstacles and other OEMs are discs: a query removes the roadmap edges
+that they block, links start and goal to their nearest visible milestones,
+searches the graph (A*) and shortcuts the result. A query costs about a
+millisecond.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.spatial import cKDTree
+
+from twin.steering import static_capsule_clear
+
+
+@njit(cache=True)
+def _segment_clear(clear_map, res, ax, ay, bx, by, radius) -> bool:
+    dx, dy = bx - ax, by - ay
+    length = math.hypot(dx, dy)
+    if length == 0.0:
+        return static_capsule_clear(clear_map, res, ax, ay, 1.0, 0.0, 0.0, radius)
+    return static_capsule_clear(clear_map, res, ax, ay, dx / length, dy / length, length, radius)
+
+
+@njit(cache=True)
+def _segments_hit_discs(a: np.ndarray, b: np.ndarray, centres: np.ndarray, reach: np.ndarray
+                        ) -> np.ndarray:
+    """hit[s] is True if segment a[s]-b[s] passes closer than reach[d] to any centre[d]."""
+    hit = np.zeros(a.shape[0], np.bool_)
+    for s in range(a.shape[0]):
+        dx, dy = b[s, 0] - a[s, 0], b[s, 1] - a[s, 1]
+        length2 = dx * dx + dy * dy
+        for d in range(centres.shape[0]):
+            ox, oy = centres[d, 0] - a[s, 0], centres[d, 1] - a[s, 1]
+            t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
+            ex, ey = ox - t * dx, oy - t * dy
+            if ex * ex + ey * ey < reach[d] * reach[d]:
+                hit[s] = True
+                break
+    return hit
+
+
+@njit(cache=True)
+def _astar(xy, indptr, indices, weights, edge_ids, edge_ok, start_nodes, start_costs,
+           goal_nodes, goal_costs, goal_xy):
+    """A* on the roadmap with virtual start and goal; returns the node sequence (may be empty)."""
+    n = xy.shape[0]
+    goal = n
+    g = np.full(n + 1, np.inf)
+    parent = np.full(n + 1, -2, np.int64)  # -1: linked to the virtual start
+    closed = np.zeros(n + 1, np.bool_)
+    goal_link = np.full(n, np.inf)
+    for k in range(goal_nodes.shape[0]):
+        goal_link[goal_nodes[k]] = goal_costs[k]
+    heap = [(0.0, np.int64(0))]
+    heap.pop()
+    for k in range(start_nodes.shape[0]):
+        u = start_nodes[k]
+        if start_costs[k] < g[u]:
+            g[u] = start_costs[k]
+            parent[u] = -1
+            h = math.hypot(xy[u, 0] - goal_xy[0], xy[u, 1] - goal_xy[1])
+            heapq.heappush(heap, (g[u] + h, np.int64(u)))
+    while len(heap) > 0:
+        _, u = heapq.heappop(heap)
+        if closed[u]:
+            continue
+        closed[u] = True
+        if u == goal:
+            break
+        if goal_link[u] < np.inf and g[u] + goal_link[u] < g[goal]:
+            g[goal] = g[u] + goal_link[u]
+            parent[goal] = u
+            heapq.heappush(heap, (g[goal], np.int64(goal)))
+        for e in range(indptr[u], indptr[u + 1]):
+            if not edge_ok[edge_ids[e]]:
+                continue
+            v = indices[e]
+            if closed[v]:
+                continue
+            cost = g[u] + weights[e]
+            if cost < g[v]:
+                g[v] = cost
+                parent[v] = u
+                h = math.hypot(xy[v, 0] - goal_xy[0], xy[v, 1] - goal_xy[1])
+                heapq.heappush(heap, (cost + h, np.int64(v)))
+    if parent[goal] == -2:
+        return np.empty(0, np.int64)
+    nodes = []
+    u = parent[goal]
+    while u >= 0:
+        nodes.append(u)
+        u = parent[u]
+    out = np.empty(len(nodes), np.int64)
+    for k in range(len(nodes)):
+        out[k] = nodes[len(nodes) - 1 - k]
+    return out
+
+
+@dataclass(frozen=True)
+class Discs:
+    """Moving obstacles seen by the planner: centres (um) and radii (um)."""
+
+    xy_um: np.ndarray
+    radius_um: np.ndarray
+
+    @staticmethod
+    def empty() -> Discs:
+        return Discs(np.zeros((0, 2)), np.zeros(0))
+
+
+def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius_um: float,
+                          milestones: int, rng: np.random.Generator
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Milestones (V, 2) um and undirected edges (E, 2) of an OMPL PRM* roadmap over S_f."""
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    rows, cols = clearance_um.shape
+    width, height = cols * resolution_um, rows * resolution_um
+    step_um = 2.0 * resolution_um
+    # Motions are checked every step_um: between two checked states clearance
+    # can dip by at most step_um/2, so the states need that much more.
+    threshold = radius_um + 0.5 * step_um + resolution_um
+
+    def valid(state) -> bool:  # noqa: ANN001 - an OMPL state
+        col, row = int(state[0] / resolution_um), int(state[1] / resolution_um)
+        return bool(0 <= row < rows and 0 <= col < cols and clearance_um[row, col] >= threshold)
+
+    space = ob.RealVectorStateSpace(2)
+    bounds = ob.RealVectorBounds(2)
+    bounds.setLow(0, 0.0)
+    bounds.setHigh(0, width)
+    bounds.setLow(1, 0.0)
+    bounds.setHigh(1, height)
+    space.setBounds(bounds)
+    setup = og.SimpleSetup(space)
+    setup.setStateValidityChecker(valid)
+    info = setup.getSpaceInformation()
+    info.setStateValidityCheckingResolution(step_um / max(width, height))
+    free_rows, free_cols = np.nonzero(clearance_um >= threshold)
+    if len(free_rows) == 0:
+        raise ValueError("the map has no free space for an OEM")
+
+    class SeededSampler(ob.ValidStateSampler):
+        """Uniform valid states drawn from the run's generator (not OMPL's global RNG)."""
+
+        def __init__(self, space_information) -> None:  # noqa: ANN001
+            super().__init__(space_information)
+            self.setName("seeded")
+
+        def sample(self, state) -> bool:  # noqa: ANN001
+            k = int(rng.integers(len(free_rows)))
+            jitter = rng.uniform(0.0, resolution_um, 2)
+            state_x = free_cols[k] * resolution_um + jitter[0]
+            state_y = free_rows[k] * resolution_um + jitter[1]
+            state[0] = state_x
+            state[1] = state_y
+            col, row = int(state_x / resolution_um), int(state_y / resolution_um)
+            return bool(clearance_um[row, col] >= threshold)
+
+        def sampleNear(self, state, near, distance) -> bool:  # noqa: ANN001, N802
+            return False
+
+    samplers: list[ob.ValidStateSampler] = []
+
+    def allocate(space_information):  # noqa: ANN001, ANN202
+        sampler = SeededSampler(space_information)
+        samplers.append(sampler)
+        return sampler
+
+    info.setValidStateSamplerAllocator(allocate)
+    planner = og.PRMstar(info)
+    setup.setPlanner(planner)
+    setup.setup()
+    planner.growRoadmapPtc(ob.PlannerTerminationCondition(lambda: planner.milestoneCount() >= milestones))
+    data = ob.PlannerData(info)
+    planner.getPlannerData(data)
+    count = data.numVertices()
+    xy = np.empty((count, 2))
+    edges: list[tuple[int, int]] = []
+    for v in range(count):
+        state = data.getVertex(v).getState()
+        xy[v] = state[0], state[1]
+        edges.extend((v, int(w)) for w in data.getEdges(v) if w > v)
+    # Release OMPL objects now, inside this scope, so none outlive the interpreter.
+    del data, planner, setup, info, samplers, space, bounds
+    return xy, np.asarray(edges, np.int64).reshape(-1, 2)
+
+
+class PathFinder:
+    """Shortest collision-free paths for one OEM size on one labeled map."""
+
+    def __init__(self, clearance_um: np.ndarray, resolution_um: float, radius_um: float,
+                 milestones: int, connect_neighbours: int, rng: np.random.Generator) -> None:
+        self.clearance_um = np.ascontiguousarray(clearance_um, np.float32)
+        self.resolution_um = float(resolution_um)
+        self.radius_um = float(radius_um)
+        self.connect_neighbours = connect_neighbours
+        self.node_xy, self.edges = grow_prm_star_roadmap(
+            self.clearance_um, resolution_um, radius_um, milestones, rng)
+        self._tree = cKDTree(self.node_xy)
+        a, b = self.node_xy[self.edges[:, 0]], self.node_xy[self.edges[:, 1]]
+        self._edge_a, self._edge_b = a, b
+        self._edge_length = np.linalg.norm(b - a, axis=1)
+        self._edge_tree = cKDTree(0.5 * (a + b)) if len(a) else None
+        self._half_edge_max = float(self._edge_length.max()) / 2 if len(a) else 0.0
+        # CSR adjacency of the undirected roadmap, each entry naming its edge.
+        n = len(self.node_xy)
+        src = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
+        dst = np.concatenate([self.edges[:, 1], self.edges[:, 0]])
+        ids = np.concatenate([np.arange(len(self.edges))] * 2)
+        order = np.lexsort((dst, src))
+        self._indptr = np.searchsorted(src[order], np.arange(n + 1)).astype(np.int64)
+        self._indices = dst[order].astype(np.int64)
+        self._edge_ids = ids[order].astype(np.int64)
+        self._weights = self._edge_length[self._edge_ids]
+
+    # ---- blocking by discs ----
+    def blocked_edges(self, discs: Discs) -> np.ndarray:
+        """Bool mask of roadmap edges that the discs (inflated by the OEM radius) block."""
+        mask = np.zeros(len(self.edges), bool)
+        if self._edge_tree is None or len(discs.xy_um) == 0:
+            return mask
+        reach = discs.radius_um + self.radius_um
+        candidates = self._edge_tree.query_ball_point(discs.xy_um, reach + self._half_edge_max)
+        for d, edge_list in enumerate(candidates):
+            if not edge_list:
+                continue
+            ids = np.asarray(edge_list, np.int64)
+            hit = _segments_hit_discs(self._edge_a[ids], self._edge_b[ids],
+                                      discs.xy_um[d:d + 1], reach[d:d + 1])
+            mask[ids[hit]] = True
+        return mask
+
+    def segment_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs,
+                      static_radius_um: float | None = None) -> bool:
+        radius = self.radius_um if static_radius_um is None else static_radius_um
+        if not _segment_clear(self.clearance_um, self.resolution_um, a[0], a[1], b[0], b[1],
+                              radius):
+            return False
+        if len(discs.xy_um) == 0:
+            return True
+        reach = discs.radius_um + self.radius_um
+        return not _segments_hit_discs(a[None], b[None], discs.xy_um, reach)[0]
+
+    def _links(self, point: np.ndarray, discs: Discs, is_start: bool) -> tuple[np.ndarray, np.ndarray]:
+        k = min(self.connect_neighbours, len(self.node_xy))
+        distances, nodes = self._tree.query(point, k=k)
+        nodes, distances = np.atleast_1d(nodes), np.atleast_1d(distances)
+        static_radius = self.radius_um
+        if is_start:
+            # An OEM pushed close to a wall may still leave it: ask only that it gets no closer.
+            here = float(self.clearance_um[int(point[1] / self.resolution_um),
+                                           int(point[0] / self.resolution_um)])
+            static_radius = min(self.radius_um, here - 2 * self.resolution_um)
+            reach = discs.radius_um + self.radius_um
+            outside = np.linalg.norm(discs.xy_um - point, axis=1) >= reach
+            discs = Discs(discs.xy_um[outside], discs.radius_um[outside])
+        keep = [i for i, node in enumerate(nodes)
+                if self.segment_clear(point, self.node_xy[node], discs, static_radius)]
+        return nodes[keep].astype(np.int64), distances[keep].astype(float)
+
+    def plan(self, start_um: np.ndarray, goal_um: np.ndarray, discs: Discs,
+             blocked: np.ndarray | None = None) -> np.ndarray | None:
+        """A collision-free polyline (k, 2) um from start to goal, or None if none was found.
+
+        ``blocked`` is a precomputed :meth:`blocked_edges` mask for ``discs``.
+        """
+        start = np.asarray(start_um, float)
+        goal = np.asarray(goal_um, float)
+        goal_col, goal_row = int(goal[0] / self.resolution_um), int(goal[1] / self.resolution_um)
+        rows, cols = self.clearance_um.shape
+        if not (0 <= goal_row < rows and 0 <= goal_col < cols):
+            return None
+        if self.segment_clear(start, goal, discs, self._start_radius(start)):
+            return np.stack([start, goal])
+        if blocked is None:
+            blocked = self.blocked_edges(discs)
+        start_nodes, start_costs = self._links(start, discs, is_start=True)
+        goal_nodes, goal_costs = self._links(goal, discs, is_start=False)
+        if len(start_nodes) == 0 or len(goal_nodes) == 0:
+            return None
+        nodes = _astar(self.node_xy, self._indptr, self._indices, self._weights, self._edge_ids,
+                       ~blocked, start_nodes, start_costs, goal_nodes, goal_costs, goal)
+        if len(nodes) == 0:
+            return None
+        path = np.vstack([start, self.node_xy[nodes], goal])
+        return self._shortcut(path, discs)
+
+    def _start_radius(self, start: np.ndarray) -> float:
+        here = float(self.clearance_um[int(start[1] / self.resolution_um),
+                                       int(start[0] / self.resolution_um)])
+        return min(self.radius_um, here - 2 * self.resolution_um)
+
+    def _shortcut(self, path: np.ndarray, discs: Discs) -> np.ndarray:
+        """Greedy visibility shortcut: from each kept vertex jump to the farthest visible one."""
+        kept = [0]
+        i = 0
+        last = len(path) - 1
+        while i < last:
+            j = last
+            radius = self._start_radius(path[0]) if i == 0 else self.radius_um
+            while j > i + 1 and not self.segment_clear(path[i], path[j], discs, radius):
+                j -= 1
+            kept.append(j)
+            i = j
+        return path[kept]
+
+    def path_length_um(self, path: np.ndarray | None) -> float:
+        if path is None:
+            return math.inf
+        return float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))

@@ -1,0 +1,114 @@
+"""The object registry: OEM light patterns and virtual moving obstacles as movable objects.
+
+Rows ``0 .. n_oems-1`` are the OEMs' light patterns (in the paper's
+simulation an OEM is where its pattern is); the rest are virtual moving
+obstacles (cells and debris). Arrays are what the kinematics kernel reads.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from twin.steering import KIND_OEM, KIND_WANDERER
+
+MAX_PATH_NODES = 128
+WANDER_BLOCK_TICKS = 2048
+
+
+@dataclass
+class Movers:
+    pos: np.ndarray
+    theta: np.ndarray
+    vel: np.ndarray
+    omega: np.ndarray
+    acc: np.ndarray
+    a_max: np.ndarray
+    s_max: np.ndarray
+    alpha_max: np.ndarray
+    omega_max: np.ndarray
+    radius: np.ndarray  # avoidance footprint: half the object's largest dimension
+    kind: np.ndarray
+    enabled: np.ndarray
+    bounded: np.ndarray
+    allow_reverse: np.ndarray
+    paths: np.ndarray  # (n, MAX_PATH_NODES, 2), OEM rows only used
+    path_len: np.ndarray
+    path_node: np.ndarray
+    path_radius: np.ndarray
+    travelled: np.ndarray
+    semi_axes_um: np.ndarray  # (n, 2) drawn shape (ellipse semi-axes)
+    n_oems: int
+
+    @staticmethod
+    def build(oem_xy: np.ndarray, oem_theta: np.ndarray, oem_limits: tuple[float, float, float, float],
+              oem_radius_um: float, oem_path_radius_um: float, oem_reverse: bool,
+              obstacle_xy: np.ndarray, obstacle_theta: np.ndarray,
+              obstacle_semi_axes_um: np.ndarray,
+              obstacle_limits: tuple[float, float, float, float]) -> Movers:
+        """Limits are (a+ um/s^2, s+ um/s, a_theta+ rad/s^2, s_theta+ rad/s)."""
+        n_oems, n_obstacles = len(oem_xy), len(obstacle_xy)
+        n = n_oems + n_obstacles
+
+        def per_row(oem_value: float, obstacle_value: float) -> np.ndarray:
+            return np.concatenate([np.full(n_oems, oem_value, float),
+                                   np.full(n_obstacles, obstacle_value, float)])
+
+        semi_axes = np.concatenate([np.full((n_oems, 2), oem_radius_um),
+                                    np.asarray(obstacle_semi_axes_um, float).reshape(-1, 2)])
+        return Movers(
+            pos=np.concatenate([oem_xy, obstacle_xy]).astype(float).reshape(n, 2),
+            theta=np.concatenate([oem_theta, obstacle_theta]).astype(float),
+            vel=np.zeros((n, 2)), omega=np.zeros(n), acc=np.zeros((n, 2)),
+            a_max=per_row(oem_limits[0], obstacle_limits[0]),
+            s_max=per_row(oem_limits[1], obstacle_limits[1]),
+            alpha_max=per_row(oem_limits[2], obstacle_limits[2]),
+            omega_max=per_row(oem_limits[3], obstacle_limits[3]),
+            radius=semi_axes.max(axis=1),
+            kind=np.concatenate([np.full(n_oems, KIND_OEM), np.full(n_obstacles, KIND_WANDERER)]
+                                ).astype(np.int64),
+            enabled=np.ones(n, bool),
+            bounded=np.concatenate([np.ones(n_oems, bool), np.zeros(n_obstacles, bool)]),
+            allow_reverse=np.concatenate([np.full(n_oems, oem_reverse), np.ones(n_obstacles, bool)]),
+            paths=np.zeros((n, MAX_PATH_NODES, 2)),
+            path_len=np.zeros(n, np.int64), path_node=np.zeros(n, np.int64),
+            path_radius=per_row(oem_path_radius_um, 0.0),
+            travelled=np.zeros(n), semi_axes_um=semi_axes, n_oems=n_oems,
+        )
+
+    def set_path(self, oem: int, path: np.ndarray | None) -> None:
+        if path is None or len(path) == 0:
+            self.path_len[oem] = 0
+        else:
+            nodes = path[:MAX_PATH_NODES]
+            self.paths[oem, : len(nodes)] = nodes
+            self.path_len[oem] = len(nodes)
+        self.path_node[oem] = 0
+
+    def path_of(self, oem: int) -> np.ndarray | None:
+        m = int(self.path_len[oem])
+        if m == 0:
+            return None
+        # The part still ahead: from the pattern through the current node onward.
+        ahead = self.paths[oem, int(self.path_node[oem]):m]
+        return np.vstack([self.pos[oem], ahead])
+
+
+class WanderDraws:
+    """Uniform(-1, 1) triples per moving obstacle and tick, from one generator per obstacle."""
+
+    def __init__(self, generators: list[np.random.Generator], n_rows: int, first_row: int) -> None:
+        self._generators = generators
+        self._first = first_row
+        self.block = np.zeros((n_rows, WANDER_BLOCK_TICKS, 3))
+        self.index = WANDER_BLOCK_TICKS
+
+    def next_index(self) -> int:
+        if self.index >= WANDER_BLOCK_TICKS:
+            for k, generator in enumerate(self._generators):
+                self.block[self._first + k] = generator.uniform(-1.0, 1.0, (WANDER_BLOCK_TICKS, 3))
+            self.index = 0
+        index = self.index
+        self.index += 1
+        return index

@@ -1,0 +1,110 @@
+"""Running one scenario with one seed, in simulated or wall-clock time."""
+
+from __future__ import annotations
+
+import gc
+import json
+import platform
+import time
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from analysis.metrics import table_one_metrics
+from hardware.simulated import SimulatedRig
+from scenarios import Scenario, scenario_sha256
+from twin.control import Controller, Devices
+from twin.engine import Scheduler
+from twin.records import RESULT_SCHEMA, dumps_json, write_record
+
+_VERSIONED = ("oemtwin", "numpy", "scipy", "simpy", "ompl", "ortools", "numba")
+
+
+def _versions() -> dict[str, str]:
+    found = {}
+    for name in _VERSIONED:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = "unknown"
+    return found
+
+
+def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
+                 realtime: bool = False, progress: bool = False,
+                 time_limit_s: float | None = None) -> dict[str, Any]:
+    """Run the harvesting task; returns the result record and writes the run directory.
+
+    The result is a function of (scenario, seed) only: no wall time enters it.
+    """
+    wall_start = time.perf_counter()
+    scheduler = Scheduler(tick_hz=scenario.engine.tick_hz, realtime=realtime)
+    rig = SimulatedRig(scenario, seed, clock_s=scheduler.now_s)
+    devices = Devices(rig.stage, rig.projector, rig.field, rig.pose_sensor)
+    controller = Controller(scenario, seed, devices, scheduler, progress=progress)
+    setup_wall_s = time.perf_counter() - wall_start
+    controller.attach()
+    limit_s = scenario.time_limit_s if time_limit_s is None else time_limit_s
+    run_wall_start = time.perf_counter()
+    end_s = scheduler.run(limit_s)
+    run_wall_s = time.perf_counter() - run_wall_start
+    controller.finalise(end_s)
+    record = _result(scenario, seed, controller, rig, end_s)
+    timing = {
+        "schema": "oemtwin.timing/1",
+        "realtime": realtime,
+        "setup_wall_s": round(setup_wall_s, 4),
+        "run_wall_s": round(run_wall_s, 4),
+        "sim_time_s": end_s,
+        "sim_s_per_wall_s": round(end_s / run_wall_s, 3) if run_wall_s > 0 else None,
+        "modules": {name: t.as_dict(run_wall_s) for name, t in scheduler.timings.items()},
+        "python": platform.python_version(),
+    }
+    if out_dir is not None:
+        events = "".join(json.dumps(row, sort_keys=True) + "\n" for row in controller.events.rows)
+        trajectory = "t_s,oem,x_um,y_um,theta_rad\n" + "".join(
+            f"{t:.3f},{i},{x:.3f},{y:.3f},{th:.5f}\n" for t, i, x, y, th in controller.trajectory_rows)
+        write_record(Path(out_dir), {
+            "result.json": dumps_json(record),
+            "events.jsonl": events,
+            "trajectories.csv": trajectory,
+            "timing.json": dumps_json(timing),
+        })
+    # Drop OMPL-backed and numba-backed objects before the interpreter exits.
+    del controller, rig, devices, scheduler
+    gc.collect()
+    record["_timing"] = timing
+    return record
+
+
+def _result(scenario: Scenario, seed: int, controller: Controller, rig: SimulatedRig,
+            end_s: float) -> dict[str, Any]:
+    truth = rig.truth()
+    oems = []
+    for i, task in enumerate(controller.tasks):
+        oems.append({
+            "id": i,
+            "outcome": "success" if task.phase.value == "parked" else "failure",
+            "failure_cause": task.failure_cause,
+            "collected": task.collected,
+            "released": task.released,
+            "finished_s": None if task.finished_s is None else round(task.finished_s, 6),
+            "displacement_um": round(float(truth["oem_travelled_um"][i]), 3),
+        })
+    task_time_s = controller.end_s if controller.end_s is not None else end_s
+    record: dict[str, Any] = {
+        "schema": RESULT_SCHEMA,
+        "scenario": scenario.name,
+        "scenario_sha256": scenario_sha256(scenario),
+        "seed": seed,
+        "versions": _versions(),
+        "sim_time_s": round(end_s, 6),
+        "task_time_s": round(task_time_s, 6),
+        "oems": oems,
+        "targets": {"count": int(len(controller.targets_xy)),
+                    "released": int((controller.target_state == 3).sum())},
+        "pathfinding": {"queries": controller.query_count, "failures": controller.query_failures},
+        "stage_moves": controller.stage_moves,
+    }
+    record["metrics"] = table_one_metrics(record)
+    return record

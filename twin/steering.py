@@ -1,0 +1,274 @@
+"""Kinematics and steering behaviours of movable objects (paper III-H).
+
+A movable object holds the paper's ten elements: position p_o, orientation
+theta_o, acceleration a_t,o and velocity s_t,o, angular acceleration and
+velocity, their four maxima, and its last update time (the tick). Units: um,
+s, rad.
+
+Reading of eqs. (1) and (2): their ``max(|x|, x+)`` clamps a magnitude to its
+maximum, and the halves are a trapezoidal (mean-velocity) Euler step:
+
+    a   = clamp(a_d, a+)                s_1 = clamp(s_0 + a dt, s+)
+    p_1 = p_0 + (s_0 + s_1) / 2 * dt      (eq. 1; eq. 2 likewise for theta)
+
+The steering "desired minus current" gain (Seek, Arrival, Stop) is taken as
+1/dt: the acceleration that would reach the desired velocity in one step,
+clamped to a+. The paper's gain a+ saturates the same way on every step but
+the last, where it chatters; 1/dt lands exactly.
+
+Obstacle-avoidance (III-H2) checks the minimal navigable space ahead (a
+rectangle as wide as the object, as long as its stopping distance r_o-a) as a
+swept disc (capsule) on the clearance map of the labeled map M plus the
+moving objects; when blocked it scans at one-degree steps, nearest direction
+first, and combines Seek toward the free direction with Stop, or stops.
+Since the look-ahead always covers the stopping distance, an object that
+starts in free space never enters a static obstacle.
+
+All loops over objects run in one numba kernel per tick: this is the 500 Hz
+hot loop of the simulation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+KIND_OEM = 0
+KIND_WANDERER = 1
+ROTATE_FIRST_TOLERANCE_RAD = 0.05
+
+
+@njit(cache=True)
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def _clearance(clear_map: np.ndarray, res: float, x: float, y: float) -> float:
+    col = int(math.floor(x / res))
+    row = int(math.floor(y / res))
+    if row < 0 or col < 0 or row >= clear_map.shape[0] or col >= clear_map.shape[1]:
+        return 0.0
+    # Nearest-pixel lookup is off by at most half a pixel diagonal: subtract a pixel.
+    return clear_map[row, col] - res
+
+
+@njit(cache=True)
+def static_capsule_clear(clear_map: np.ndarray, res: float, px: float, py: float, dx: float,
+                         dy: float, length: float, radius: float) -> bool:
+    """True if a disc of ``radius`` swept from p along unit d for ``length`` stays in free space.
+
+    Sphere tracing on the clearance map: clearance is 1-Lipschitz, so a step of
+    (clearance - radius) cannot skip an obstacle. An object already closer than
+    ``radius`` may move as long as it gets no closer.
+    """
+    c0 = _clearance(clear_map, res, px, py)
+    r = min(radius, c0)
+    t = 0.0
+    step_min = 0.5 * res
+    while True:
+        c = _clearance(clear_map, res, px + t * dx, py + t * dy)
+        if c < r:
+            return False
+        if t >= length:
+            return True
+        t = min(length, t + max(c - r, step_min))
+
+
+@njit(cache=True)
+def _dynamic_capsule_clear(i: int, pos: np.ndarray, radius: np.ndarray, neighbours: np.ndarray,
+                           n_neighbours: int, dx: float, dy: float, length: float) -> bool:
+    px, py = pos[i, 0], pos[i, 1]
+    for k in range(n_neighbours):
+        j = neighbours[k]
+        ox, oy = pos[j, 0] - px, pos[j, 1] - py
+        reach = radius[i] + radius[j]
+        along = ox * dx + oy * dy
+        if ox * ox + oy * oy < reach * reach:
+            if along > 0.0:  # already touching: only moving away is allowed
+                return False
+            continue
+        t = min(max(along, 0.0), length)
+        ex, ey = ox - t * dx, oy - t * dy
+        if ex * ex + ey * ey < reach * reach:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _inside_box(box: np.ndarray, x: float, y: float) -> bool:
+    return box[0] <= x <= box[2] and box[1] <= y <= box[3]
+
+
+@njit(cache=True)
+def _clamp2(x: float, y: float, limit: float) -> tuple[float, float]:
+    norm = math.hypot(x, y)
+    if norm > limit and norm > 0.0:
+        return x * limit / norm, y * limit / norm
+    return x, y
+
+
+@njit(cache=True)
+def _path_clear(i, pos, radius, neighbours, n_neighbours, clear_map, res, bounded, box, dx, dy,
+                length) -> bool:
+    px, py = pos[i, 0], pos[i, 1]
+    if bounded[i] and not _inside_box(box, px + length * dx, py + length * dy):
+        return False
+    if not static_capsule_clear(clear_map, res, px, py, dx, dy, length, radius[i]):
+        return False
+    return _dynamic_capsule_clear(i, pos, radius, neighbours, n_neighbours, dx, dy, length)
+
+
+@njit(cache=True)
+def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius,
+                    kind, enabled, bounded, box, allow_reverse, paths, path_len, path_node,
+                    path_radius, clear_map, res, wander_draws, draw_index, wander_rate,
+                    wander_strength, travelled):
+    """Advance every enabled object by one tick of ``dt`` seconds, in place.
+
+    OEM light patterns (kind 0) use obstacle-avoidance(path-following); moving
+    obstacles (kind 1) use obstacle-avoidance(wander). ``bounded`` objects stay
+    inside ``box`` (the projector operating space); a bounded object outside it
+    cannot be moved and waits. ``wander_draws[i, draw_index]`` holds three
+    uniform(-1, 1) draws for object i this tick. Returns nothing.
+    """
+    n = pos.shape[0]
+    neighbours = np.empty(n, np.int64)
+    for i in range(n):
+        if not enabled[i] or (bounded[i] and not _inside_box(box, pos[i, 0], pos[i, 1])):
+            vel[i, 0] = vel[i, 1] = 0.0
+            acc[i, 0] = acc[i, 1] = 0.0
+            omega[i] = 0.0
+            continue
+        px, py = pos[i, 0], pos[i, 1]
+        v0x, v0y = vel[i, 0], vel[i, 1]
+        speed0 = math.hypot(v0x, v0y)
+        amax = a_max[i]
+        # ---- desired acceleration ----
+        goal_distance = math.inf
+        if kind[i] == KIND_OEM:
+            m = path_len[i]
+            if m == 0:
+                adx, ady = -v0x / dt, -v0y / dt  # Stop
+            else:
+                # Path-following (III-H4): first remaining node beyond r_t from the expected position.
+                ex, ey = px + v0x * dt, py + v0y * dt
+                k = path_node[i]
+                while k < m - 1:
+                    if math.hypot(paths[i, k, 0] - ex, paths[i, k, 1] - ey) > path_radius[i]:
+                        break
+                    k += 1
+                path_node[i] = k
+                tx, ty = paths[i, k, 0] - px, paths[i, k, 1] - py
+                goal_distance = math.hypot(paths[i, m - 1, 0] - px, paths[i, m - 1, 1] - py)
+                d = math.hypot(tx, ty)
+                if d > 1e-9:
+                    # Arrival (III-H1): desired speed sqrt(2 a+ d), capped at s+.
+                    want = min(math.sqrt(2.0 * amax * d), s_max[i])
+                    adx, ady = (tx / d * want - v0x) / dt, (ty / d * want - v0y) / dt
+                else:
+                    adx, ady = -v0x / dt, -v0y / dt
+        else:
+            # Wander (III-H3): jitter the current acceleration, or start anew from w_s.
+            u0 = wander_draws[i, draw_index, 0]
+            u1 = wander_draws[i, draw_index, 1]
+            u2 = wander_draws[i, draw_index, 2]
+            a0 = math.hypot(acc[i, 0], acc[i, 1])
+            if a0 > 0.0:
+                heading = math.atan2(acc[i, 1], acc[i, 0]) + u0 * wander_rate
+                magnitude = a0 + u1 * wander_rate
+            else:
+                heading = theta[i] + u2 * 0.5 * math.pi
+                magnitude = wander_strength + u1 * wander_rate
+            magnitude = min(max(magnitude, 0.0), amax)
+            adx, ady = magnitude * math.cos(heading), magnitude * math.sin(heading)
+        adx, ady = _clamp2(adx, ady, amax)
+        # ---- neighbours that the look-ahead could reach ----
+        reach_max = s_max[i] * s_max[i] / (2.0 * amax) + s_max[i] * dt + 2.0 * radius[i]
+        count = 0
+        for j in range(n):
+            if j != i:
+                lim = reach_max + radius[j]
+                ox, oy = pos[j, 0] - px, pos[j, 1] - py
+                if abs(ox) < lim and abs(oy) < lim:
+                    neighbours[count] = j
+                    count += 1
+        # ---- rotate before moving when at rest (III-H) ----
+        ax, ay = adx, ady
+        desired_theta = theta[i]
+        rotate_only = False
+        if speed0 > 0.0:
+            desired_theta = math.atan2(v0y, v0x)
+        elif math.hypot(adx, ady) > 1e-6:
+            desired_theta = math.atan2(ady, adx)
+            if goal_distance > radius[i]:
+                rotate_only = True
+        if allow_reverse[i] and abs(_wrap(desired_theta - theta[i])) > 0.5 * math.pi:
+            desired_theta = _wrap(desired_theta + math.pi)
+        if rotate_only:
+            if abs(_wrap(desired_theta - theta[i])) > ROTATE_FIRST_TOLERANCE_RAD:
+                ax, ay = 0.0, 0.0
+        # ---- obstacle-avoidance on the candidate velocity ----
+        v1x, v1y = _clamp2(v0x + ax * dt, v0y + ay * dt, s_max[i])
+        speed1 = math.hypot(v1x, v1y)
+        if speed1 > 0.0:
+            look = speed1 * speed1 / (2.0 * amax) + speed1 * dt + 0.05 * radius[i]
+            dx, dy = v1x / speed1, v1y / speed1
+            if not _path_clear(i, pos, radius, neighbours, count, clear_map, res, bounded, box,
+                               dx, dy, look):
+                # Blocked: Stop, joined with Seek toward the nearest free direction if any.
+                sx, sy = _clamp2(-v0x / dt, -v0y / dt, amax)
+                base = math.atan2(ady, adx)
+                scan = max(look, radius[i])
+                found = False
+                free_x, free_y = 0.0, 0.0
+                for step in range(1, 181):
+                    for sign in (1.0, -1.0):
+                        phi = base + sign * step * math.pi / 180.0
+                        cx, cy = math.cos(phi), math.sin(phi)
+                        if _path_clear(i, pos, radius, neighbours, count, clear_map, res, bounded,
+                                       box, cx, cy, scan):
+                            free_x, free_y = cx, cy
+                            found = True
+                            break
+                    if found:
+                        break
+                if found:
+                    seek_x, seek_y = _clamp2((free_x * scan - v0x) / dt, (free_y * scan - v0y) / dt,
+                                             amax)
+                    tx, ty = _clamp2(seek_x + sx, seek_y + sy, amax)
+                    wx, wy = _clamp2(v0x + tx * dt, v0y + ty * dt, s_max[i])
+                    w = math.hypot(wx, wy)
+                    found = False
+                    if w > 0.0:
+                        wlook = w * w / (2.0 * amax) + w * dt + 0.05 * radius[i]
+                        if _path_clear(i, pos, radius, neighbours, count, clear_map, res, bounded,
+                                       box, wx / w, wy / w, wlook):
+                            ax, ay = tx, ty
+                            v1x, v1y = wx, wy
+                            found = True
+                if not found:
+                    ax, ay = sx, sy
+                    v1x, v1y = v0x + sx * dt, v0y + sy * dt
+                    # Braking never reverses the velocity.
+                    if v1x * v0x + v1y * v0y <= 0.0:
+                        v1x, v1y = 0.0, 0.0
+        # ---- integrate, eq. (1) ----
+        nx = px + 0.5 * (v0x + v1x) * dt
+        ny = py + 0.5 * (v0y + v1y) * dt
+        if bounded[i] and not _inside_box(box, nx, ny):
+            nx, ny, v1x, v1y, ax, ay = px, py, 0.0, 0.0, 0.0, 0.0
+        travelled[i] += math.hypot(nx - px, ny - py)
+        pos[i, 0], pos[i, 1] = nx, ny
+        vel[i, 0], vel[i, 1] = v1x, v1y
+        acc[i, 0], acc[i, 1] = ax, ay
+        # ---- eq. (2): angular motion toward the desired orientation ----
+        delta = _wrap(desired_theta - theta[i])
+        want_omega = math.copysign(math.sqrt(2.0 * alpha_max[i] * abs(delta)), delta)
+        want_omega = min(max(want_omega, -omega_max[i]), omega_max[i])
+        alpha = min(max((want_omega - omega[i]) / dt, -alpha_max[i]), alpha_max[i])
+        w1 = min(max(omega[i] + alpha * dt, -omega_max[i]), omega_max[i])
+        theta[i] = _wrap(theta[i] + 0.5 * (omega[i] + w1) * dt)
+        omega[i] = w1

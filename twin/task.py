@@ -1,0 +1,123 @@
+"""The harvesting task (IV): collect, transport, release in the drop-off area, park.
+
+Each OEM runs through phases:
+
+    to_target --collect--> (to_target while capacity and free targets) --> to_dropoff
+    to_dropoff --release--> (to_target if free targets remain) --> to_parking --> parked
+
+Failure rules, decided from what the control software observes. Progress is
+a decrease of the OEM's remaining path length to its destination by at least
+``progress_um``; a stall is the time since the last progress.
+
+* ``fov_blocked_by_oem``: stalled for ``fov_wait_timeout_s`` while outside the
+  projector operating space for most of the stall: the stage served others.
+* ``unstable_path_planning``: stalled for ``stall_timeout_s`` inside the
+  operating space while travelling at least ``unstable_travel_um``: an
+  oscillating trajectory.
+* ``unreachable_destination``: stalled for ``stall_timeout_s`` inside the
+  operating space otherwise (no path, or avoidance blocking it).
+
+At the time limit every unfinished OEM fails, its cause picked by the same
+tests without the time thresholds. A failed OEM stops; a target it had not
+collected becomes free for the others.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+class Phase(str, Enum):
+    TO_TARGET = "to_target"
+    TO_DROPOFF = "to_dropoff"
+    TO_PARKING = "to_parking"
+    PARKED = "parked"
+    FAILED = "failed"
+
+
+@dataclass
+class OemTask:
+    """Task state of one OEM."""
+
+    phase: Phase = Phase.TO_PARKING
+    target: int = -1
+    cargo: list[int] = field(default_factory=list)
+    destination_um: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    slot: int = -1
+    failure_cause: str | None = None
+    collected: int = 0
+    released: int = 0
+    best_remaining_um: float = np.inf
+    last_progress_s: float = 0.0
+    travelled_since_progress_um: float = 0.0
+    outside_since_progress_s: float = 0.0
+    finished_s: float | None = None
+
+    @property
+    def active(self) -> bool:
+        return self.phase not in (Phase.PARKED, Phase.FAILED)
+
+    def new_destination(self, destination_um: np.ndarray, now_s: float) -> None:
+        self.destination_um = np.asarray(destination_um, float)
+        self.reset_progress(now_s)
+
+    def reset_progress(self, now_s: float) -> None:
+        self.best_remaining_um = np.inf
+        self.last_progress_s = now_s
+        self.travelled_since_progress_um = 0.0
+        self.outside_since_progress_s = 0.0
+
+
+@dataclass(frozen=True)
+class Box:
+    x0_um: float
+    y0_um: float
+    x1_um: float
+    y1_um: float
+
+    @staticmethod
+    def around(center_mm: tuple[float, float], size_mm: tuple[float, float]) -> Box:
+        cx, cy = center_mm[0] * 1000, center_mm[1] * 1000
+        hw, hh = size_mm[0] * 500, size_mm[1] * 500
+        return Box(cx - hw, cy - hh, cx + hw, cy + hh)
+
+    def contains(self, xy: np.ndarray) -> bool:
+        return bool(self.x0_um <= xy[0] <= self.x1_um and self.y0_um <= xy[1] <= self.y1_um)
+
+    def shrunk(self, margin_um: float) -> Box:
+        cx, cy = (self.x0_um + self.x1_um) / 2, (self.y0_um + self.y1_um) / 2
+        hw = max((self.x1_um - self.x0_um) / 2 - margin_um, 0.0)
+        hh = max((self.y1_um - self.y0_um) / 2 - margin_um, 0.0)
+        return Box(cx - hw, cy - hh, cx + hw, cy + hh)
+
+    def nearest_point(self, xy: np.ndarray) -> np.ndarray:
+        return np.array([min(max(xy[0], self.x0_um), self.x1_um),
+                         min(max(xy[1], self.y0_um), self.y1_um)])
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.x0_um, self.y0_um, self.x1_um, self.y1_um)
+
+
+def parking_slots(box: Box, spacing_um: float, margin_um: float) -> np.ndarray:
+    """A grid of parking slot centres inside ``box``, ``spacing_um`` apart, row-major order."""
+    inner = box.shrunk(margin_um)
+    xs = np.arange(inner.x0_um, inner.x1_um + 1e-9, spacing_um)
+    ys = np.arange(inner.y0_um, inner.y1_um + 1e-9, spacing_um)
+    if len(xs) == 0 or len(ys) == 0:
+        return np.array([[(box.x0_um + box.x1_um) / 2, (box.y0_um + box.y1_um) / 2]])
+    # Centre the grid in the box.
+    xs = xs + (inner.x1_um - xs[-1]) / 2
+    ys = ys + (inner.y1_um - ys[-1]) / 2
+    return np.array([[x, y] for y in ys for x in xs])
+
+
+def classify_stall(task: OemTask, now_s: float, unstable_travel_um: float) -> str:
+    """The failure cause of a stalled OEM by the rules of this module (no time thresholds)."""
+    stalled_s = max(now_s - task.last_progress_s, 1e-9)
+    if task.outside_since_progress_s > 0.5 * stalled_s:
+        return "fov_blocked_by_oem"
+    if task.travelled_since_progress_um >= unstable_travel_um:
+        return "unstable_path_planning"
+    return "unreachable_destination"
