@@ -40,8 +40,19 @@ class KinematicWorld:
         self.patterns_radius_um = float(radius_um)
         if not self.field_on or len(self.patterns_xy_um) == 0 or len(self.oem_xy_um) == 0:
             return
-        gaps = np.linalg.norm(self.oem_xy_um[:, None, :] - self.patterns_xy_um[None, :, :], axis=2)
-        # Each pattern holds at most its nearest OEM, each OEM follows at most its nearest pattern.
+        delta = self.oem_xy_um[:, None, :] - self.patterns_xy_um[None, :, :]
+        gaps = np.sqrt((delta**2).sum(axis=2))
+        nearest_oem = gaps.argmin(axis=0)
+        held = gaps[nearest_oem, np.arange(len(nearest_oem))] <= self.patterns_radius_um
+        if len(np.unique(nearest_oem[held])) == int(held.sum()):
+            # The common case: every pattern holds a distinct OEM.
+            oems = nearest_oem[held]
+            step = self.patterns_xy_um[held] - self.oem_xy_um[oems]
+            self.travelled_um[oems] += np.sqrt((step**2).sum(axis=1))
+            self.oem_xy_um[oems] = self.patterns_xy_um[held]
+            self.oem_theta_rad[oems] = self.patterns_theta_rad[held]
+            return
+        # Contested OEMs: the closest pattern wins, each OEM follows one pattern.
         for p in np.argsort(gaps.min(axis=0), kind="stable"):
             oem = int(np.argmin(gaps[:, p]))
             if gaps[oem, p] <= self.patterns_radius_um:

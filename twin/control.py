@@ -250,7 +250,7 @@ class Controller:
                     continue
             elif task.phase is Phase.TO_PARKING:
                 if (np.linalg.norm(xy - task.destination_um) <= sc.failure.park_tolerance_um
-                        and np.hypot(*self.movers.vel[i]) < 1e-6):
+                        and np.hypot(*self.movers.vel[i]) < 0.01 * self.movers.s_max[i]):
                     task.phase = Phase.PARKED
                     task.finished_s = now_s
                     self.movers.enabled[i] = False
@@ -292,9 +292,13 @@ class Controller:
         n_oems = m.n_oems
         moving = Discs(m.pos[n_oems:].copy(), m.radius[n_oems:].copy())
         blocked_moving = self.pathfinder.blocked_edges(moving)
-        oem_discs = [Discs(self.oem_xy[k:k + 1], np.array([self.oem_radius_um]))
-                     for k in range(n_oems)]
-        blocked_by_oem = [self.pathfinder.blocked_edges(d) for d in oem_discs]
+        # How many OEM discs block each edge, and which edges each OEM blocks: an OEM is
+        # not an obstacle to itself.
+        blocked_by_oem = [self.pathfinder.blocked_edge_ids(
+            Discs(self.oem_xy[k:k + 1], np.array([self.oem_radius_um]))) for k in range(n_oems)]
+        oem_count = np.zeros(len(blocked_moving), np.int64)
+        for ids in blocked_by_oem:
+            oem_count[ids] += 1
         plans: dict[int, np.ndarray | None] = {}
         for i, task in enumerate(self.tasks):
             if not task.active:
@@ -302,9 +306,9 @@ class Controller:
             others = [k for k in range(n_oems) if k != i]
             discs = Discs(np.vstack([moving.xy_um, self.oem_xy[others]]),
                           np.concatenate([moving.radius_um, np.full(len(others), self.oem_radius_um)]))
-            blocked = blocked_moving.copy()
-            for k in others:
-                blocked |= blocked_by_oem[k]
+            own = np.zeros(len(blocked_moving), np.int64)
+            own[blocked_by_oem[i]] = 1
+            blocked = blocked_moving | (oem_count - own > 0)
             plans[i] = self.pathfinder.plan(self.oem_xy[i], task.destination_um, discs, blocked)
 
         def apply() -> None:

@@ -165,8 +165,9 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
                 goal_distance = math.hypot(paths[i, m - 1, 0] - px, paths[i, m - 1, 1] - py)
                 d = math.hypot(tx, ty)
                 if d > 1e-9:
-                    # Arrival (III-H1): desired speed sqrt(2 a+ d), capped at s+.
-                    want = min(math.sqrt(2.0 * amax * d), s_max[i])
+                    # Arrival (III-H1): desired speed sqrt(2 a+ d), capped at s+ and at the
+                    # speed that lands on the destination in one step (no overshoot).
+                    want = min(math.sqrt(2.0 * amax * d), s_max[i], d / dt)
                     adx, ady = (tx / d * want - v0x) / dt, (ty / d * want - v0y) / dt
                 else:
                     adx, ady = -v0x / dt, -v0y / dt

@@ -52,6 +52,63 @@ def _segments_hit_discs(a: np.ndarray, b: np.ndarray, centres: np.ndarray, reach
 
 
 @njit(cache=True)
+def _grid_edges(a, b, cell_um, n_cols, n_rows):
+    """CSR of roadmap edges per grid cell (an edge lists in every cell its bounding box meets)."""
+    counts = np.zeros(n_cols * n_rows + 1, np.int64)
+    for pass_ in range(2):
+        fill = counts.copy()
+        if pass_ == 1:
+            out = np.empty(counts[-1], np.int64)
+        for e in range(a.shape[0]):
+            c0 = int(min(a[e, 0], b[e, 0]) / cell_um)
+            c1 = int(max(a[e, 0], b[e, 0]) / cell_um)
+            r0 = int(min(a[e, 1], b[e, 1]) / cell_um)
+            r1 = int(max(a[e, 1], b[e, 1]) / cell_um)
+            for r in range(max(r0, 0), min(r1, n_rows - 1) + 1):
+                for c in range(max(c0, 0), min(c1, n_cols - 1) + 1):
+                    if pass_ == 0:
+                        counts[r * n_cols + c + 1] += 1
+                    else:
+                        out[fill[r * n_cols + c]] = e
+                        fill[r * n_cols + c] += 1
+        if pass_ == 0:
+            for k in range(1, counts.shape[0]):
+                counts[k] += counts[k - 1]
+    return counts, out
+
+
+@njit(cache=True)
+def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_rows, centres, reach,
+                            stamp):
+    """Indices of edges passing closer than reach[d] to some centre[d] (each edge once)."""
+    found = []
+    for d in range(centres.shape[0]):
+        cx, cy, rr = centres[d, 0], centres[d, 1], reach[d]
+        c0, c1 = int((cx - rr) / cell_um), int((cx + rr) / cell_um)
+        r0, r1 = int((cy - rr) / cell_um), int((cy + rr) / cell_um)
+        for r in range(max(r0, 0), min(r1, n_rows - 1) + 1):
+            for c in range(max(c0, 0), min(c1, n_cols - 1) + 1):
+                cell = r * n_cols + c
+                for k in range(cell_start[cell], cell_start[cell + 1]):
+                    e = cell_edges[k]
+                    if stamp[e]:
+                        continue
+                    dx, dy = b[e, 0] - a[e, 0], b[e, 1] - a[e, 1]
+                    length2 = dx * dx + dy * dy
+                    ox, oy = cx - a[e, 0], cy - a[e, 1]
+                    t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
+                    ex, ey = ox - t * dx, oy - t * dy
+                    if ex * ex + ey * ey < rr * rr:
+                        stamp[e] = True
+                        found.append(e)
+    out = np.empty(len(found), np.int64)
+    for k in range(len(found)):
+        out[k] = found[k]
+        stamp[found[k]] = False
+    return out
+
+
+@njit(cache=True)
 def _astar(xy, indptr, indices, weights, edge_ids, edge_ok, start_nodes, start_costs,
            goal_nodes, goal_costs, goal_xy):
     """A* on the roadmap with virtual start and goal; returns the node sequence (may be empty)."""
@@ -216,8 +273,13 @@ class PathFinder:
         a, b = self.node_xy[self.edges[:, 0]], self.node_xy[self.edges[:, 1]]
         self._edge_a, self._edge_b = a, b
         self._edge_length = np.linalg.norm(b - a, axis=1)
-        self._edge_tree = cKDTree(0.5 * (a + b)) if len(a) else None
-        self._half_edge_max = float(self._edge_length.max()) / 2 if len(a) else 0.0
+        rows, cols = self.clearance_um.shape
+        self._cell_um = 400.0
+        self._grid_cols = int(cols * resolution_um / self._cell_um) + 1
+        self._grid_rows = int(rows * resolution_um / self._cell_um) + 1
+        self._cell_start, self._cell_edges = _grid_edges(a, b, self._cell_um, self._grid_cols,
+                                                         self._grid_rows)
+        self._stamp = np.zeros(len(self.edges), np.bool_)
         # CSR adjacency of the undirected roadmap, each entry naming its edge.
         n = len(self.node_xy)
         src = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
@@ -230,20 +292,20 @@ class PathFinder:
         self._weights = self._edge_length[self._edge_ids]
 
     # ---- blocking by discs ----
+    def blocked_edge_ids(self, discs: Discs) -> np.ndarray:
+        """Ids of roadmap edges that the discs (inflated by the OEM radius) block."""
+        if len(self.edges) == 0 or len(discs.xy_um) == 0:
+            return np.zeros(0, np.int64)
+        reach = np.asarray(discs.radius_um, float) + self.radius_um
+        return _edges_blocked_by_discs(self._edge_a, self._edge_b, self._cell_start,
+                                       self._cell_edges, self._cell_um, self._grid_cols,
+                                       self._grid_rows, np.ascontiguousarray(discs.xy_um, float),
+                                       reach, self._stamp)
+
     def blocked_edges(self, discs: Discs) -> np.ndarray:
         """Bool mask of roadmap edges that the discs (inflated by the OEM radius) block."""
         mask = np.zeros(len(self.edges), bool)
-        if self._edge_tree is None or len(discs.xy_um) == 0:
-            return mask
-        reach = discs.radius_um + self.radius_um
-        candidates = self._edge_tree.query_ball_point(discs.xy_um, reach + self._half_edge_max)
-        for d, edge_list in enumerate(candidates):
-            if not edge_list:
-                continue
-            ids = np.asarray(edge_list, np.int64)
-            hit = _segments_hit_discs(self._edge_a[ids], self._edge_b[ids],
-                                      discs.xy_um[d:d + 1], reach[d:d + 1])
-            mask[ids[hit]] = True
+        mask[self.blocked_edge_ids(discs)] = True
         return mask
 
     def segment_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs,
