@@ -67,6 +67,7 @@ class Controller:
         self.progress = progress
         self.query_count = 0
         self.query_failures = 0
+        self.failure_kinds: dict[str | None, int] = {}
         self.stage_moves = 0
         self.trajectory_rows: list[tuple[float, int, float, float, float]] = []
         self.end_s: float | None = None
@@ -300,6 +301,7 @@ class Controller:
         for ids in blocked_by_oem:
             oem_count[ids] += 1
         plans: dict[int, np.ndarray | None] = {}
+        failures: dict[int, str | None] = {}
         for i, task in enumerate(self.tasks):
             if not task.active:
                 continue
@@ -310,12 +312,15 @@ class Controller:
             own[blocked_by_oem[i]] = 1
             blocked = blocked_moving | (oem_count - own > 0)
             plans[i] = self.pathfinder.plan(self.oem_xy[i], task.destination_um, discs, blocked)
+            if plans[i] is None:
+                failures[i] = f"{self.pathfinder.last_failure}:{task.phase.value}"
 
         def apply() -> None:
             for i, path in plans.items():
                 self.query_count += 1
                 if path is None:
                     self.query_failures += 1
+                    self.failure_kinds[failures[i]] = self.failure_kinds.get(failures[i], 0) + 1
                 else:
                     m.set_path(i, path)
 
@@ -329,7 +334,7 @@ class Controller:
                         m.alpha_max, m.omega_max, m.radius, m.kind, m.enabled, m.bounded, self.box,
                         m.allow_reverse, m.paths, m.path_len, m.path_node, m.path_radius,
                         self.map.clearance_um, self.map.resolution_um, self.wander.block, index,
-                        sc.moving_obstacles.wander_rate * 1e3,
+                        sc.moving_obstacles.wander_rate, sc.moving_obstacles.wander_rate * 1e3,
                         sc.moving_obstacles.wander_strength_mm_s2 * 1e3, m.travelled)
         self._show_patterns()
         return None

@@ -44,5 +44,19 @@ def write_record(out_dir: Path, files: dict[str, str]) -> None:
         raise
 
 
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write one file through a temporary sibling and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as stream:
+            stream.write(text)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
 def read_result(run_dir: Path) -> dict[str, Any]:
     return json.loads((Path(run_dir) / "result.json").read_text(encoding="utf-8"))

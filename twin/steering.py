@@ -78,16 +78,19 @@ def static_capsule_clear(clear_map: np.ndarray, res: float, px: float, py: float
 
 
 @njit(cache=True)
-def _dynamic_capsule_clear(i: int, pos: np.ndarray, radius: np.ndarray, neighbours: np.ndarray,
-                           n_neighbours: int, dx: float, dy: float, length: float) -> bool:
+def _dynamic_capsule_clear(i: int, pos: np.ndarray, radius: np.ndarray, stop_um: np.ndarray,
+                           neighbours: np.ndarray, n_neighbours: int, dx: float, dy: float,
+                           length: float) -> bool:
     px, py = pos[i, 0], pos[i, 1]
     for k in range(n_neighbours):
         j = neighbours[k]
         ox, oy = pos[j, 0] - px, pos[j, 1] - py
-        reach = radius[i] + radius[j]
+        # The other may keep coming for its own stopping distance: if both brake, they
+        # stop apart.
+        reach = radius[i] + radius[j] + stop_um[j]
         along = ox * dx + oy * dy
         if ox * ox + oy * oy < reach * reach:
-            if along > 0.0:  # already touching: only moving away is allowed
+            if along > 0.0:  # already within reach: only moving away is allowed
                 return False
             continue
         t = min(max(along, 0.0), length)
@@ -111,31 +114,36 @@ def _clamp2(x: float, y: float, limit: float) -> tuple[float, float]:
 
 
 @njit(cache=True)
-def _path_clear(i, pos, radius, neighbours, n_neighbours, clear_map, res, bounded, box, dx, dy,
-                length) -> bool:
+def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, res, bounded, box,
+                dx, dy, length) -> bool:
     px, py = pos[i, 0], pos[i, 1]
     if bounded[i] and not _inside_box(box, px + length * dx, py + length * dy):
         return False
     if not static_capsule_clear(clear_map, res, px, py, dx, dy, length, radius[i]):
         return False
-    return _dynamic_capsule_clear(i, pos, radius, neighbours, n_neighbours, dx, dy, length)
+    return _dynamic_capsule_clear(i, pos, radius, stop_um, neighbours, n_neighbours, dx, dy, length)
 
 
 @njit(cache=True)
 def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius,
                     kind, enabled, bounded, box, allow_reverse, paths, path_len, path_node,
-                    path_radius, clear_map, res, wander_draws, draw_index, wander_rate,
-                    wander_strength, travelled):
+                    path_radius, clear_map, res, wander_draws, draw_index, wander_rate_rad,
+                    wander_rate_um_s2, wander_strength_um_s2, travelled):
     """Advance every enabled object by one tick of ``dt`` seconds, in place.
 
     OEM light patterns (kind 0) use obstacle-avoidance(path-following); moving
     obstacles (kind 1) use obstacle-avoidance(wander). ``bounded`` objects stay
     inside ``box`` (the projector operating space); a bounded object outside it
     cannot be moved and waits. ``wander_draws[i, draw_index]`` holds three
-    uniform(-1, 1) draws for object i this tick. Returns nothing.
+    uniform(-1, 1) draws for object i this tick; w_r applies to angles (rad) and to
+    magnitudes (um/s^2), as in the paper. Returns nothing.
     """
     n = pos.shape[0]
     neighbours = np.empty(n, np.int64)
+    stop_um = np.empty(n)
+    for j in range(n):
+        speed = math.hypot(vel[j, 0], vel[j, 1])
+        stop_um[j] = speed * speed / (2.0 * a_max[j]) + speed * dt
     for i in range(n):
         if not enabled[i] or (bounded[i] and not _inside_box(box, pos[i, 0], pos[i, 1])):
             vel[i, 0] = vel[i, 1] = 0.0
@@ -178,11 +186,11 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
             u2 = wander_draws[i, draw_index, 2]
             a0 = math.hypot(acc[i, 0], acc[i, 1])
             if a0 > 0.0:
-                heading = math.atan2(acc[i, 1], acc[i, 0]) + u0 * wander_rate
-                magnitude = a0 + u1 * wander_rate
+                heading = math.atan2(acc[i, 1], acc[i, 0]) + u0 * wander_rate_rad
+                magnitude = a0 + u1 * wander_rate_um_s2
             else:
                 heading = theta[i] + u2 * 0.5 * math.pi
-                magnitude = wander_strength + u1 * wander_rate
+                magnitude = wander_strength_um_s2 + u1 * wander_rate_um_s2
             magnitude = min(max(magnitude, 0.0), amax)
             adx, ady = magnitude * math.cos(heading), magnitude * math.sin(heading)
         adx, ady = _clamp2(adx, ady, amax)
@@ -191,7 +199,7 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
         count = 0
         for j in range(n):
             if j != i:
-                lim = reach_max + radius[j]
+                lim = reach_max + radius[j] + stop_um[j]
                 ox, oy = pos[j, 0] - px, pos[j, 1] - py
                 if abs(ox) < lim and abs(oy) < lim:
                     neighbours[count] = j
@@ -208,16 +216,18 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
                 rotate_only = True
         if allow_reverse[i] and abs(_wrap(desired_theta - theta[i])) > 0.5 * math.pi:
             desired_theta = _wrap(desired_theta + math.pi)
+        held = False
         if rotate_only:
             if abs(_wrap(desired_theta - theta[i])) > ROTATE_FIRST_TOLERANCE_RAD:
                 ax, ay = 0.0, 0.0
+                held = True
         # ---- obstacle-avoidance on the candidate velocity ----
         v1x, v1y = _clamp2(v0x + ax * dt, v0y + ay * dt, s_max[i])
         speed1 = math.hypot(v1x, v1y)
         if speed1 > 0.0:
             look = speed1 * speed1 / (2.0 * amax) + speed1 * dt + 0.05 * radius[i]
             dx, dy = v1x / speed1, v1y / speed1
-            if not _path_clear(i, pos, radius, neighbours, count, clear_map, res, bounded, box,
+            if not _path_clear(i, pos, radius, stop_um, neighbours, count, clear_map, res, bounded, box,
                                dx, dy, look):
                 # Blocked: Stop, joined with Seek toward the nearest free direction if any.
                 sx, sy = _clamp2(-v0x / dt, -v0y / dt, amax)
@@ -229,7 +239,7 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
                     for sign in (1.0, -1.0):
                         phi = base + sign * step * math.pi / 180.0
                         cx, cy = math.cos(phi), math.sin(phi)
-                        if _path_clear(i, pos, radius, neighbours, count, clear_map, res, bounded,
+                        if _path_clear(i, pos, radius, stop_um, neighbours, count, clear_map, res, bounded,
                                        box, cx, cy, scan):
                             free_x, free_y = cx, cy
                             found = True
@@ -245,7 +255,7 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
                     found = False
                     if w > 0.0:
                         wlook = w * w / (2.0 * amax) + w * dt + 0.05 * radius[i]
-                        if _path_clear(i, pos, radius, neighbours, count, clear_map, res, bounded,
+                        if _path_clear(i, pos, radius, stop_um, neighbours, count, clear_map, res, bounded,
                                        box, wx / w, wy / w, wlook):
                             ax, ay = tx, ty
                             v1x, v1y = wx, wy
@@ -264,7 +274,10 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
         travelled[i] += math.hypot(nx - px, ny - py)
         pos[i, 0], pos[i, 1] = nx, ny
         vel[i, 0], vel[i, 1] = v1x, v1y
-        acc[i, 0], acc[i, 1] = ax, ay
+        if held:  # turning on the spot: keep the wish, so that Wander jitters it
+            acc[i, 0], acc[i, 1] = adx, ady
+        else:
+            acc[i, 0], acc[i, 1] = ax, ay
         # ---- eq. (2): angular motion toward the desired orientation ----
         delta = _wrap(desired_theta - theta[i])
         want_omega = math.copysign(math.sqrt(2.0 * alpha_max[i] * abs(delta)), delta)

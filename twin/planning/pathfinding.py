@@ -267,6 +267,7 @@ class PathFinder:
         self.resolution_um = float(resolution_um)
         self.radius_um = float(radius_um)
         self.connect_neighbours = connect_neighbours
+        self.last_failure: str | None = None  # "start", "goal" or "graph" after a failed plan
         self.node_xy, self.edges = grow_prm_star_roadmap(
             self.clearance_um, resolution_um, radius_um, milestones, rng)
         self._tree = cKDTree(self.node_xy)
@@ -346,7 +347,9 @@ class PathFinder:
         goal = np.asarray(goal_um, float)
         goal_col, goal_row = int(goal[0] / self.resolution_um), int(goal[1] / self.resolution_um)
         rows, cols = self.clearance_um.shape
+        self.last_failure = None
         if not (0 <= goal_row < rows and 0 <= goal_col < cols):
+            self.last_failure = "goal"
             return None
         if self.segment_clear(start, goal, discs, self._start_radius(start)):
             return np.stack([start, goal])
@@ -354,11 +357,16 @@ class PathFinder:
             blocked = self.blocked_edges(discs)
         start_nodes, start_costs = self._links(start, discs, is_start=True)
         goal_nodes, goal_costs = self._links(goal, discs, is_start=False)
-        if len(start_nodes) == 0 or len(goal_nodes) == 0:
+        if len(start_nodes) == 0:
+            self.last_failure = "start"
+            return None
+        if len(goal_nodes) == 0:
+            self.last_failure = "goal"
             return None
         nodes = _astar(self.node_xy, self._indptr, self._indices, self._weights, self._edge_ids,
                        ~blocked, start_nodes, start_costs, goal_nodes, goal_costs, goal)
         if len(nodes) == 0:
+            self.last_failure = "graph"
             return None
         path = np.vstack([start, self.node_xy[nodes], goal])
         return self._shortcut(path, discs)

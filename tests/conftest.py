@@ -1,0 +1,50 @@
+import numpy as np
+import pytest
+
+from twin.registry import Movers
+from twin.steering import kinematics_step
+
+
+class Sim:
+    """A tiny harness around the kinematics kernel: one map, some movers."""
+
+    def __init__(self, movers: Movers, clearance_um: np.ndarray, resolution_um: float,
+                 dt_s: float = 0.002, box: np.ndarray | None = None, seed: int = 0) -> None:
+        self.m = movers
+        self.clearance = np.ascontiguousarray(clearance_um, np.float32)
+        self.res = resolution_um
+        self.dt = dt_s
+        self.box = np.array([-1e9, -1e9, 1e9, 1e9]) if box is None else box
+        self.draws = np.random.default_rng(seed).uniform(-1, 1, (len(movers.pos), 1, 3))
+        self.rng = np.random.default_rng(seed)
+
+    def step(self, wander_rate: float = 0.02, wander_strength: float = 100.0) -> None:
+        m = self.m
+        self.draws[:] = self.rng.uniform(-1, 1, self.draws.shape)
+        kinematics_step(self.dt, m.pos, m.theta, m.vel, m.omega, m.acc, m.a_max, m.s_max,
+                        m.alpha_max, m.omega_max, m.radius, m.kind, m.enabled, m.bounded, self.box,
+                        m.allow_reverse, m.paths, m.path_len, m.path_node, m.path_radius,
+                        self.clearance, self.res, self.draws, 0, wander_rate, wander_rate * 1e3,
+                        wander_strength,
+                        m.travelled)
+
+
+@pytest.fixture
+def strict_numpy():
+    old = np.seterr(all="raise")
+    yield
+    np.seterr(**old)
+
+
+def oem_movers(xy, theta=None, limits=(400.0, 400.0, 4.0, 4.0), radius=100.0, path_radius=200.0):
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    theta = np.zeros(len(xy)) if theta is None else np.asarray(theta, float)
+    return Movers.build(xy, theta, limits, radius, path_radius, True, np.zeros((0, 2)),
+                        np.zeros(0), np.zeros((0, 2)), (100.0, 100.0, 0.1, 0.1))
+
+
+def wanderer_movers(xy, semi_axes, limits=(100.0, 100.0, 0.1, 0.1)):
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    return Movers.build(np.zeros((0, 2)), np.zeros(0), (400.0, 400.0, 4.0, 4.0), 100.0, 200.0,
+                        True, xy, np.zeros(len(xy)), np.asarray(semi_axes, float).reshape(-1, 2),
+                        limits)

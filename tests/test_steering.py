@@ -1,0 +1,130 @@
+"""Kinematics (eqs. 1-2) and steering behaviours (III-H) against their definitions."""
+
+import cv2
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tests.conftest import Sim, oem_movers, wanderer_movers
+from twin.mapping import LabeledMap
+
+RES = 5.0
+
+
+def open_map(size_px=400):
+    obstacles = np.zeros((size_px, size_px), bool)
+    obstacles[:2, :] = obstacles[-2:, :] = obstacles[:, :2] = obstacles[:, -2:] = True
+    return LabeledMap.from_obstacles(obstacles, RES)
+
+
+def test_arrival_stops_at_its_destination(strict_numpy):
+    lm = open_map()
+    m = oem_movers([[300.0, 300.0]], theta=[np.arctan2(1, 2)])
+    m.set_path(0, np.array([[300.0, 300.0], [1100.0, 700.0]]))
+    sim = Sim(m, lm.clearance_um, RES)
+    for _ in range(6000):
+        sim.step()
+    assert np.linalg.norm(m.pos[0] - [1100.0, 700.0]) < 0.5
+    assert np.linalg.norm(m.vel[0]) < 1.0
+
+
+def test_speed_and_acceleration_never_exceed_their_maxima(strict_numpy):
+    lm = open_map()
+    a_max, s_max, alpha_max, omega_max = 400.0, 400.0, 4.0, 4.0
+    m = oem_movers([[200.0, 200.0]], limits=(a_max, s_max, alpha_max, omega_max))
+    m.set_path(0, np.array([[200.0, 200.0], [1800.0, 300.0], [300.0, 1800.0], [1800.0, 1800.0]]))
+    sim = Sim(m, lm.clearance_um, RES)
+    prev_v, prev_w = m.vel[0].copy(), m.omega[0]
+    for _ in range(8000):
+        sim.step()
+        assert np.linalg.norm(m.vel[0]) <= s_max + 1e-9
+        assert np.linalg.norm(m.vel[0] - prev_v) / sim.dt <= a_max * (1 + 1e-9) + 1e-6
+        assert abs(m.omega[0]) <= omega_max + 1e-12
+        assert abs(m.omega[0] - prev_w) / sim.dt <= alpha_max * (1 + 1e-9) + 1e-9
+        prev_v, prev_w = m.vel[0].copy(), m.omega[0]
+    assert m.travelled[0] > 3000  # it really went somewhere
+
+
+def test_rotates_before_moving_from_rest():
+    lm = open_map()
+    m = oem_movers([[500.0, 500.0]], theta=[0.0], limits=(400.0, 400.0, 4.0, 4.0))
+    m.allow_reverse[0] = False
+    m.set_path(0, np.array([[500.0, 500.0], [500.0, 1500.0]]))  # straight up: 90 degrees away
+    sim = Sim(m, lm.clearance_um, RES)
+    sim.step()
+    assert np.allclose(m.pos[0], [500.0, 500.0])  # turning first, not moving
+    for _ in range(2000):
+        sim.step()
+    assert abs(m.theta[0] - np.pi / 2) < 0.1
+    assert m.pos[0][1] > 600.0
+
+
+def test_stop_brakes_at_maximum_deceleration_without_reversing():
+    lm = open_map()
+    m = oem_movers([[1000.0, 1000.0]])
+    m.vel[0] = [400.0, 0.0]
+    sim = Sim(m, lm.clearance_um, RES)  # no path: Stop
+    speeds = []
+    for _ in range(600):
+        sim.step()
+        speeds.append(m.vel[0][0])
+    assert speeds[0] == 400.0 - 400.0 * sim.dt
+    assert min(speeds) == 0.0 and all(s >= 0 for s in speeds)
+    # 400 um/s at 400 um/s^2 stops after one second: the 500th step of 2 ms.
+    assert np.argmax(np.asarray(speeds) == 0.0) == 499
+
+
+def test_wander_keeps_speed_within_limits_and_moves():
+    lm = open_map()
+    m = wanderer_movers([[1000.0, 1000.0]], [[20.0, 10.0]])
+    sim = Sim(m, lm.clearance_um, RES, seed=3)
+    for _ in range(5000):
+        sim.step()
+        assert np.linalg.norm(m.vel[0]) <= 100.0 + 1e-9
+    assert m.travelled[0] > 100.0
+
+
+def random_map(seed, size_px=160):
+    rng = np.random.default_rng(seed)
+    canvas = np.zeros((size_px, size_px), np.uint8)
+    canvas[:2, :] = canvas[-2:, :] = canvas[:, :2] = canvas[:, -2:] = 1
+    for _ in range(rng.integers(3, 12)):
+        c = rng.integers(0, size_px, 2)
+        cv2.circle(canvas, (int(c[0]), int(c[1])), int(rng.integers(4, 20)), 1, -1)
+    return LabeledMap.from_obstacles(canvas.astype(bool), RES)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), goal_seed=st.integers(0, 10_000))
+def test_obstacle_avoidance_never_enters_an_obstacle(seed, goal_seed):
+    lm = random_map(seed)
+    rng = np.random.default_rng(goal_seed)
+    free = np.argwhere(lm.clearance_um > 40.0)
+    if len(free) < 2:
+        return
+    start = free[rng.integers(len(free))][::-1] * RES + RES / 2
+    goal = free[rng.integers(len(free))][::-1] * RES + RES / 2
+    radius = 25.0
+    m = oem_movers([start], radius=radius, limits=(400.0, 400.0, 4.0, 4.0))
+    # A straight path through whatever lies between: only avoidance keeps it out.
+    m.set_path(0, np.array([start, goal]))
+    sim = Sim(m, lm.clearance_um, RES)
+    for _ in range(1500):
+        sim.step()
+        clearance = float(lm.clearance_at(m.pos[0])[0])
+        assert clearance >= radius - 1e-6 or clearance >= float(lm.clearance_at(start)[0]) - RES
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_wanderers_never_overlap_each_other(seed):
+    lm = open_map(200)
+    rng = np.random.default_rng(seed)
+    xy = np.array([[300.0 + 120 * (k % 6), 300.0 + 120 * (k // 6)] for k in range(12)])
+    semi = rng.uniform(10, 30, (12, 2))
+    m = wanderer_movers(xy, semi)
+    sim = Sim(m, lm.clearance_um, RES, seed=seed)
+    for _ in range(1500):
+        sim.step()
+    gaps = np.linalg.norm(m.pos[:, None] - m.pos[None], axis=2) + np.eye(12) * 1e9
+    assert np.all(gaps >= (m.radius[:, None] + m.radius[None]) - 1e-6)

@@ -1,0 +1,90 @@
+"""The ``oemtwin`` command line.
+
+    oemtwin run SCENARIO [--seed N] [--out DIR] [--realtime] [--time-limit-s T]
+    oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR
+
+SCENARIO is a TOML file or the name of a built-in scenario (``paper-simulation``,
+``smoke``). Bad input exits with status 2 and one line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from scenarios import ScenarioError, load_scenario
+
+EXIT_BAD_INPUT = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, status 2, as for any bad input
+        print(f"oemtwin: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="oemtwin", description="Digital twin of an OET microscope driving OEMs.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    run = sub.add_parser("run", help="run one scenario with one seed")
+    run.add_argument("scenario")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--out", type=Path, default=None, help="run directory (default runs/NAME-seedN)")
+    run.add_argument("--realtime", action="store_true", help="wall-clock time (simpy.rt)")
+    run.add_argument("--time-limit-s", type=float, default=None,
+                     help="stop earlier than the scenario's time limit")
+    run.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    sweep = sub.add_parser("sweep", help="run seeds 0..N-1 in parallel and print Table I")
+    sweep.add_argument("scenario")
+    sweep.add_argument("--repeats", type=int, required=True)
+    sweep.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    sweep.add_argument("--out", type=Path, required=True)
+    return parser
+
+
+def _positive(name: str, value: float | None) -> None:
+    if value is not None and value <= 0:
+        print(f"oemtwin: {name} must be positive (got {value})", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        print(f"oemtwin: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.command == "run":
+        _positive("--time-limit-s", args.time_limit_s)
+        if args.seed < 0:
+            print(f"oemtwin: --seed must not be negative (got {args.seed})", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        from twin.run import run_scenario
+
+        out = args.out or Path("runs") / f"{scenario.name}-seed{args.seed}"
+        if not args.quiet:
+            print(f"oemtwin: running {scenario.name} seed {args.seed} -> {out}", file=sys.stderr)
+        record = run_scenario(scenario, args.seed, out, realtime=args.realtime,
+                              progress=not args.quiet, time_limit_s=args.time_limit_s)
+        timing = record.pop("_timing")
+        print(json.dumps(record["metrics"], indent=2, sort_keys=True))
+        if not args.quiet:
+            print(f"oemtwin: {timing['sim_time_s']:.1f} simulated s in {timing['run_wall_s']:.1f} "
+                  f"wall s ({timing['sim_s_per_wall_s']}x real time)", file=sys.stderr)
+        return 0
+    if args.command == "sweep":
+        _positive("--repeats", args.repeats)
+        _positive("--jobs", args.jobs)
+        from twin.sweep import run_sweep
+
+        table = run_sweep(scenario, args.scenario, args.repeats, args.out, jobs=args.jobs)
+        print(table, end="")
+        return 0
+    return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())
