@@ -68,7 +68,8 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        errors = exc.errors()
+        # An unknown key usually explains a missing one: report it first.
+        errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
         more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
         raise ScenarioError(f"{source}: {_describe(errors[0])}{more}") from None
 

@@ -18,6 +18,7 @@ from typing import Any, Protocol
 
 import simpy
 import simpy.rt
+from simpy.core import StopSimulation
 from simpy.events import Event
 
 
@@ -141,9 +142,12 @@ class Scheduler:
 
     def run(self, limit_s: float) -> float:
         """Run until :meth:`finish` or ``limit_s``; returns the simulated end time (s)."""
-        limit = self.env.timeout(self.ticks(limit_s))
+        # The limit fires before any module due at that tick (priority 0): a run of T s
+        # runs every module on [0, T).
+        limit = _AtTick(self.env, self.ticks(limit_s), 0)
+        self.finished.callbacks.append(StopSimulation.callback)
         self._wall_start = time.perf_counter()
         if self.realtime:
             self.env.sync()
-        self.env.run(until=self.env.any_of([self.finished, limit]))
+        self.env.run(until=limit)
         return self.now_s()

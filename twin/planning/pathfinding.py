@@ -333,8 +333,12 @@ class PathFinder:
             reach = discs.radius_um + self.radius_um
             outside = np.linalg.norm(discs.xy_um - point, axis=1) >= reach
             discs = Discs(discs.xy_um[outside], discs.radius_um[outside])
-        keep = [i for i, node in enumerate(nodes)
-                if self.segment_clear(point, self.node_xy[node], discs, static_radius)]
+        if is_start:
+            keep = [i for i, node in enumerate(nodes)
+                    if self.segment_clear(point, self.node_xy[node], discs, static_radius)]
+        else:  # traced from the milestone, so that the goal itself must be in free space
+            keep = [i for i, node in enumerate(nodes)
+                    if self.segment_clear(self.node_xy[node], point, discs)]
         return nodes[keep].astype(np.int64), distances[keep].astype(float)
 
     def plan(self, start_um: np.ndarray, goal_um: np.ndarray, discs: Discs,

@@ -1,0 +1,50 @@
+"""Same scenario and seed: byte-identical result.json across processes and hash seeds."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+FILES = ("result.json", "events.jsonl", "trajectories.csv")
+
+
+def run(out: Path, seed: int, hash_seed: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+    return subprocess.run(
+        [sys.executable, "-m", "twin.cli", "run", "smoke", "--seed", str(seed), "--out", str(out),
+         "--time-limit-s", "120", "--quiet"],
+        capture_output=True, text=True, env=env, timeout=600, check=True)
+
+
+@pytest.fixture(scope="module")
+def records(tmp_path_factory):
+    base = tmp_path_factory.mktemp("runs")
+    a, b, c = base / "a", base / "b", base / "c"
+    first = run(a, 0, "1")
+    run(b, 0, "4242")
+    run(c, 1, "1")
+    return a, b, c, first
+
+
+def test_same_seed_gives_identical_records(records):
+    a, b, _, _ = records
+    for name in FILES:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_another_seed_gives_another_result(records):
+    a, _, c, _ = records
+    assert (a / "result.json").read_bytes() != (c / "result.json").read_bytes()
+
+
+def test_a_run_leaves_no_ompl_leak_lines_on_stderr(records):
+    assert "leaked" not in records[3].stderr
+
+
+def test_timing_is_kept_out_of_the_result(records):
+    a = records[0]
+    text = (a / "result.json").read_text()
+    assert "wall" not in text
+    assert (a / "timing.json").exists()

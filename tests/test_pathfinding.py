@@ -1,0 +1,91 @@
+"""PRM* path-finding (III-F1): valid plans, right ends, determinism."""
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from twin.mapping import LabeledMap
+from twin.planning.pathfinding import Discs, PathFinder
+
+RES = 6.0
+RADIUS = 60.0
+
+
+def make_map(seed: int) -> LabeledMap:
+    rng = np.random.default_rng(seed)
+    canvas = np.zeros((300, 400), np.uint8)
+    canvas[:3, :] = canvas[-3:, :] = canvas[:, :3] = canvas[:, -3:] = 1
+    for _ in range(8):
+        c = rng.integers(0, (400, 300))
+        cv2.circle(canvas, (int(c[0]), int(c[1])), int(rng.integers(10, 35)), 1, -1)
+    cv2.rectangle(canvas, (180, 0), (200, 200), 1, -1)  # a wall to go around
+    return LabeledMap.from_obstacles(canvas.astype(bool), RES)
+
+
+@pytest.fixture(scope="module")
+def planner_and_map():
+    lm = make_map(7)
+    return PathFinder(lm.clearance_um, RES, RADIUS, 800, 12, np.random.default_rng(1)), lm
+
+
+def is_valid(path, lm, discs, radius, step_um=1.0):
+    """The validator: every point at a fine step keeps the clearance, and avoids every disc."""
+    for a, b in zip(path[:-1], path[1:]):
+        n = max(2, int(np.linalg.norm(b - a) / step_um) + 1)
+        points = a + (b - a) * np.linspace(0, 1, n)[:, None]
+        if np.any(lm.clearance_at(points) < radius - RES):
+            return False
+        if len(discs.xy_um):
+            gaps = np.linalg.norm(points[:, None] - discs.xy_um[None], axis=2)
+            if np.any(gaps < discs.radius_um[None] + radius - 1e-6):
+                return False
+    return True
+
+
+def free_point(lm, rng):
+    free = np.argwhere(lm.clearance_um > RADIUS + 3 * RES)
+    return free[rng.integers(len(free))][::-1] * RES + RES / 2
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 100_000))
+def test_plans_are_collision_free_and_start_and_end_right(planner_and_map, seed):
+    planner, lm = planner_and_map
+    rng = np.random.default_rng(seed)
+    start, goal = free_point(lm, rng), free_point(lm, rng)
+    discs = Discs(rng.uniform((0, 0), lm.size_um, (6, 2)), rng.uniform(10, 40, 6))
+    keep = (np.linalg.norm(discs.xy_um - start, axis=1) > discs.radius_um + RADIUS + 5) & (
+        np.linalg.norm(discs.xy_um - goal, axis=1) > discs.radius_um + RADIUS + 5)
+    discs = Discs(discs.xy_um[keep], discs.radius_um[keep])
+    path = planner.plan(start, goal, discs)
+    if path is None:
+        return
+    assert np.allclose(path[0], start) and np.allclose(path[-1], goal)
+    assert is_valid(path, lm, discs, RADIUS)
+
+
+def test_the_wall_is_gone_around(planner_and_map):
+    planner, lm = planner_and_map
+    start, goal = np.array([900.0, 300.0]), np.array([1500.0, 300.0])
+    path = planner.plan(start, goal, Discs.empty())
+    assert path is not None and is_valid(path, lm, Discs.empty(), RADIUS)
+    assert path[:, 1].max() > 200 * RES  # over the top of the wall
+    assert planner.path_length_um(path) > np.linalg.norm(goal - start)
+
+
+def test_a_goal_inside_an_obstacle_fails():
+    lm = make_map(7)
+    planner = PathFinder(lm.clearance_um, RES, RADIUS, 300, 10, np.random.default_rng(0))
+    assert planner.plan(np.array([300.0, 300.0]), np.array([190 * RES, 100 * RES]), Discs.empty()) is None
+
+
+def test_roadmap_depends_only_on_map_and_seed():
+    lm = make_map(3)
+    first = PathFinder(lm.clearance_um, RES, RADIUS, 300, 10, np.random.default_rng(5))
+    second = PathFinder(lm.clearance_um, RES, RADIUS, 300, 10, np.random.default_rng(5))
+    other = PathFinder(lm.clearance_um, RES, RADIUS, 300, 10, np.random.default_rng(6))
+    assert np.array_equal(first.node_xy, second.node_xy)
+    assert np.array_equal(first.edges, second.edges)
+    assert not np.array_equal(first.node_xy, other.node_xy)
