@@ -131,6 +131,10 @@ class StageConfig(_Model):
     min_gain: NonNegativeFloat = Field(
         0.05, description="relative improvement a candidate needs before the stage moves"
     )
+    max_wait_s: NonNegativeFloat = Field(
+        0.0, description="serve an OEM that waited this long outside the field first (0: off, "
+        "the paper's planner)"
+    )
 
 
 class Area(_Model):

@@ -136,6 +136,7 @@ class Controller:
         self.pattern_radius_px = pattern_radius / float(self.um_per_dmd_px.mean())
         self.dt_s = 1.0 / sc.modules.kinematics.rate_hz
         self.tasks = [OemTask() for _ in range(len(oem_xy))]
+        self.last_inside_s = np.zeros(len(oem_xy))
         self._assign_initial_targets()
         self.devices.field.set_output(True)
 
@@ -264,8 +265,15 @@ class Controller:
             self.scheduler.finish()
         return None
 
+    def _inside(self, oem: int) -> bool:
+        """Whether the OEM is inside the projector operating space."""
+        box, xy = self.box, self.oem_xy[oem]
+        return bool(box[0] <= xy[0] <= box[2] and box[1] <= xy[1] <= box[3])
+
     def _watch_progress(self, i: int, task: OemTask, now_s: float, dt_s: float) -> None:
         """Failure rules of :mod:`twin.task`."""
+        if self._inside(i):
+            self.last_inside_s[i] = now_s
         rules = self.scenario.failure
         path = self.movers.path_of(i)
         remaining = (self.pathfinder.path_length_um(path) if path is not None
@@ -277,9 +285,7 @@ class Controller:
             task.outside_since_progress_s = 0.0
             return
         task.travelled_since_progress_um += float(np.hypot(*self.movers.vel[i])) * dt_s
-        box = self.box
-        inside = box[0] <= self.oem_xy[i][0] <= box[2] and box[1] <= self.oem_xy[i][1] <= box[3]
-        if not inside:
+        if not self._inside(i):
             task.outside_since_progress_s += dt_s
         stalled_s = now_s - task.last_progress_s
         outside = task.outside_since_progress_s > 0.5 * stalled_s
@@ -369,15 +375,22 @@ class Controller:
         k = 0
         while True:
             started = time.perf_counter()  # wall time feeds timing.json only
-            paths, path_speeds = [], []
+            paths, path_speeds, waits = [], [], []
+            now = self.scheduler.now_s()
             for i, task in enumerate(self.tasks):
                 path = self.movers.path_of(i) if task.active else None
                 if path is not None:
                     paths.append(path)
                     path_speeds.append(speeds[i])
+                    waits.append(now - self.last_inside_s[i])
+            serve_first = None
+            if sc.stage.max_wait_s > 0 and waits and max(waits) > sc.stage.max_wait_s:
+                serve_first = int(np.argmax(waits))
             target = plan_stage(paths, np.asarray(path_speeds), self.stage_xy, self.space,
                                 sc.stage.max_speed_mm_s * 1e3, self.devices.stage.get_limits_um(),
-                                sc.stage.candidate_count, sc.stage.min_gain)
+                                sc.stage.candidate_count, sc.stage.min_gain,
+                                float(np.hypot(*self.movers.vel[: self.movers.n_oems].T).sum()),
+                                serve_first)
             timing.calls += 1
             timing.wall_s += time.perf_counter() - started
             if target is not None:

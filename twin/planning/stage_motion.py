@@ -3,7 +3,8 @@
 n_i is the navigable length of trajectory T_i: the part of T_i, from the OEM
 onward, that stays inside the projector operating space S_p at stage position
 p_s (zero if the OEM is outside). L = sum n_i; S = L / max_i(n_i / s+_i);
-the motion-time correction L1 = L - 2 S0 dt_s with dt_s = d(p0, p1) / s+_stage.
+the motion-time correction L1 = L - 2 S0 dt_s with dt_s = d(p0, p1) / s+_stage
+and S0 the OEMs' current speed.
 """
 
 from __future__ import annotations
@@ -91,17 +92,31 @@ def candidate_positions(paths: list[np.ndarray], space: OperatingSpace, count: i
 
 def plan_stage(paths: list[np.ndarray], max_speeds_um_s: np.ndarray, stage_xy_um: np.ndarray,
                space: OperatingSpace, stage_speed_um_s: float, limits_um: tuple[float, ...],
-               candidate_count: int, min_gain: float) -> np.ndarray | None:
+               candidate_count: int, min_gain: float, current_speed_um_s: float,
+               serve_first: int | None = None) -> np.ndarray | None:
     """The stage position to move to, or None to stay (III-G).
 
     A candidate wins on corrected average speed S1 = L1 / max_i(n_i/s+_i) first;
     failing that, on corrected length L1. It must beat the current position by
-    the relative margin ``min_gain``.
+    the relative margin ``min_gain``. S0 of the correction is
+    ``current_speed_um_s``, the measured speed at which the OEMs travel now (the
+    sum of their speeds): a move costs the length they would have travelled
+    meanwhile, twice. With ``serve_first`` (an index into
+    ``paths``), only fields that serve that OEM are candidates, and the current
+    position counts as nothing unless it already serves it.
     """
     if not paths:
         return None
     current = score(paths, max_speeds_um_s, space.box(stage_xy_um))
-    candidates = candidate_positions(paths, space, candidate_count)
+    if serve_first is not None:
+        if navigable_length_um(paths[serve_first], space.box(stage_xy_um)) > 0:
+            serve_first = None
+        else:
+            current = StageScore(0.0, 0.0)
+    if serve_first is None:
+        candidates = candidate_positions(paths, space, candidate_count)
+    else:
+        candidates = candidate_positions([paths[serve_first]], space, candidate_count)
     x0, y0, x1, y1 = limits_um
     best_speed = (current.average_speed_um_s * (1 + min_gain), None)
     best_length = (current.navigable_um * (1 + min_gain), None)
@@ -110,8 +125,10 @@ def plan_stage(paths: list[np.ndarray], max_speeds_um_s: np.ndarray, stage_xy_um
         s = score(paths, max_speeds_um_s, space.box(p))
         if s.navigable_um <= 0:
             continue
+        if serve_first is not None and navigable_length_um(paths[serve_first], space.box(p)) <= 0:
+            continue
         dt_s = float(np.hypot(*(p - stage_xy_um))) / stage_speed_um_s
-        corrected = s.navigable_um - 2.0 * current.average_speed_um_s * dt_s  # L1
+        corrected = s.navigable_um - 2.0 * current_speed_um_s * dt_s  # L1
         if corrected <= 0:
             continue
         corrected_speed = s.average_speed_um_s * corrected / s.navigable_um
