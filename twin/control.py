@@ -3,7 +3,10 @@
 Modules, in their tie-break order at a shared tick: perception, task,
 path-finding, kinematics, recorder; stage motion planning is its own process
 because a move blocks (every other module pauses and the field is off,
-III-I). The controller talks only to device interfaces (``hardware``).
+III-I). Planners return updates that the scheduler applies; the kinematics
+module owns the movable-object arrays and advances them in place (it is the
+only writer, and the 500 Hz loop cannot afford a copy). The controller talks
+only to device interfaces (``hardware``).
 """
 
 from __future__ import annotations
@@ -135,6 +138,8 @@ class Controller:
                                        optics.projector_field_height_um / dmd[1]])
         self.pattern_radius_px = pattern_radius / float(self.um_per_dmd_px.mean())
         self.dt_s = 1.0 / sc.modules.kinematics.rate_hz
+        self.camera_half_field_um = np.array([optics.camera_field_width_um / 2,
+                                              optics.camera_field_height_um / 2])
         self.tasks = [OemTask() for _ in range(len(oem_xy))]
         self.last_inside_s = np.zeros(len(oem_xy))
         self._assign_initial_targets()
@@ -218,11 +223,16 @@ class Controller:
 
     # ------------------------------------------------------------------ modules
     def perception_step(self, now_s: float) -> Callable[[], None]:
-        """Ground-truth perception (the paper's simulation): OEM poses from the pose sensor."""
+        """Ground-truth perception (the paper's simulation): OEM poses from the pose sensor.
+
+        Only OEMs inside the camera field are observed; the others keep their last
+        observed pose (the map from initialisation covers the whole device).
+        """
         xy, _theta = self.devices.pose_sensor.oem_poses_um()
+        seen = np.all(np.abs(xy - self.stage_xy) <= self.camera_half_field_um, axis=1)
 
         def apply() -> None:
-            self.oem_xy = xy
+            self.oem_xy = np.where(seen[:, None], xy, self.oem_xy)
 
         return apply
 
