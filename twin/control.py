@@ -138,8 +138,6 @@ class Controller:
                                        optics.projector_field_height_um / dmd[1]])
         self.pattern_radius_px = pattern_radius / float(self.um_per_dmd_px.mean())
         self.dt_s = 1.0 / sc.modules.kinematics.rate_hz
-        self.camera_half_field_um = np.array([optics.camera_field_width_um / 2,
-                                              optics.camera_field_height_um / 2])
         self.tasks = [OemTask() for _ in range(len(oem_xy))]
         self.last_inside_s = np.zeros(len(oem_xy))
         self._assign_initial_targets()
@@ -225,14 +223,13 @@ class Controller:
     def perception_step(self, now_s: float) -> Callable[[], None]:
         """Ground-truth perception (the paper's simulation): OEM poses from the pose sensor.
 
-        Only OEMs inside the camera field are observed; the others keep their last
-        observed pose (the map from initialisation covers the whole device).
+        As in the paper's simulation, where OEMs are virtual, every OEM's pose is
+        known, inside the camera field or not.
         """
         xy, _theta = self.devices.pose_sensor.oem_poses_um()
-        seen = np.all(np.abs(xy - self.stage_xy) <= self.camera_half_field_um, axis=1)
 
         def apply() -> None:
-            self.oem_xy = np.where(seen[:, None], xy, self.oem_xy)
+            self.oem_xy = xy
 
         return apply
 
