@@ -68,8 +68,11 @@ class PoseSensor(ABC):
     """
 
     @abstractmethod
-    def oem_poses_um(self) -> tuple[np.ndarray, np.ndarray]:
-        """(xy (n, 2) in device-map um, theta (n,)) of every OEM on the device."""
+    def oem_poses_um(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(xy (n, 2) in device-map um, theta (n,), seen (n,) bool), indexed by OEM identity.
+
+        Rows where ``seen`` is False hold no information (the OEM is not observable).
+        """
 
     @abstractmethod
     def device_obstacles(self) -> tuple[np.ndarray, float]:

@@ -1,4 +1,9 @@
-"""Simulated backends of the device interfaces, built on a :mod:`physics` world."""
+"""Simulated backends of the device interfaces, built on a :mod:`physics` world.
+
+The rig's true optics and stage errors come from the scenario; the control
+loop sees them only through these devices. ``SimulatedRig.truth`` is for the
+run record (scoring), never for the loop.
+"""
 
 from __future__ import annotations
 
@@ -7,13 +12,19 @@ from collections.abc import Callable
 import numpy as np
 
 from hardware.interfaces import FieldGenerator, PoseSensor, Projector, XYStage
-from physics.device_map import KeepOut, generate_device_map
+from physics.dep import DepParameters, DepWorld, FreeBodies, Patch
+from physics.device_map import DeviceMap, KeepOut, generate_device_map
+from physics.optics import CameraModel, ProjectorModel, rotation
 from physics.world import KinematicWorld, place_discs
 from scenarios.schema import Scenario
 
 # SeedSequence spawn keys of the physical world's random streams (the twin uses 200+).
 STREAM_DEVICE_MAP = 101
 STREAM_OEM_PLACEMENT = 102
+STREAM_DEP = 103
+STREAM_FREE_BODIES = 104
+
+World = KinematicWorld | DepWorld
 
 
 def stream(seed: int, *key: int) -> np.random.Generator:
@@ -32,7 +43,7 @@ def area_keep_outs(scenario: Scenario, margin_um: float) -> list[KeepOut]:
 
 
 class SimXYStage(XYStage):
-    """Trapezoidal moves under acceleration and speed limits, then settling."""
+    """Trapezoidal moves under acceleration and speed limits, then settling (odometry um)."""
 
     def __init__(self, clock_s: Callable[[], float], start_um: tuple[float, float],
                  limits_um: tuple[float, float, float, float], max_speed_um_s: float,
@@ -80,33 +91,51 @@ class SimXYStage(XYStage):
         return self._limits
 
 
-class SimProjector(Projector):
-    """A DMD whose field is centred in the camera field, at the stage's current position."""
+class Optics:
+    """Where the camera's optical axis lies on the device for a stage odometry reading.
 
-    def __init__(self, world: KinematicWorld, stage: SimXYStage, resolution_px: tuple[int, int],
-                 field_um: tuple[float, float]) -> None:
+    ``axis = stage_to_device @ odometry``: the true s and theta of III-C2.
+    """
+
+    def __init__(self, stage: SimXYStage, camera: CameraModel, projector: ProjectorModel,
+                 odometry_scale: float, odometry_rotation_rad: float) -> None:
+        self.stage = stage
+        self.camera = camera
+        self.projector = projector
+        self.stage_to_device = odometry_scale * rotation(odometry_rotation_rad)
+
+    def axis_um(self) -> np.ndarray:
+        return self.stage_to_device @ np.asarray(self.stage.get_position_um(), float)
+
+
+class SimProjector(Projector):
+    """The DMD, projecting through the true projector mapping at the stage's current position."""
+
+    def __init__(self, world: World, optics: Optics, clock_s: Callable[[], float]) -> None:
         self._world = world
-        self._stage = stage
-        self._resolution = resolution_px
-        self._um_per_px = np.array([field_um[0] / resolution_px[0], field_um[1] / resolution_px[1]])
+        self._optics = optics
+        self._clock_s = clock_s
 
     def get_resolution_px(self) -> tuple[int, int]:
-        return self._resolution
+        return self._optics.projector.resolution_px
 
     def show_patterns_px(self, uv_px: np.ndarray, theta_rad: np.ndarray, radius_px: float) -> None:
-        uv = np.asarray(uv_px, float).reshape(-1, 2)
-        centre = np.array(self._resolution, float) / 2.0
-        xy = np.asarray(self._stage.get_position_um()) + (uv - centre) * self._um_per_px
-        self._world.show_patterns(xy, theta_rad, radius_px * float(self._um_per_px.mean()))
+        self._world.advance_to(self._clock_s())
+        o = self._optics
+        xy = o.projector.dmd_to_device_um(uv_px, o.axis_um(), o.camera.rotation_rad)
+        theta = np.asarray(theta_rad, float).reshape(-1) + o.projector.rotation_rad + o.camera.rotation_rad
+        self._world.show_patterns(xy, theta, radius_px * float(o.projector.um_per_px.mean()))
 
 
 class SimFieldGenerator(FieldGenerator):
-    def __init__(self, world: KinematicWorld) -> None:
+    def __init__(self, world: World, clock_s: Callable[[], float]) -> None:
         self._world = world
+        self._clock_s = clock_s
         self._frequency_hz = 30e3  # II-B: 30 kHz, 30 Vpp
         self._amplitude_vpp = 30.0
 
     def set_output(self, on: bool) -> None:
+        self._world.advance_to(self._clock_s())
         self._world.set_field(on)
 
     def get_output(self) -> bool:
@@ -120,18 +149,47 @@ class SimFieldGenerator(FieldGenerator):
     def set_amplitude_vpp(self, amplitude_vpp: float) -> None:
         if amplitude_vpp < 0:
             raise ValueError("amplitude must not be negative")
+        self._world.advance_to(self._clock_s())
         self._amplitude_vpp = amplitude_vpp
+        if isinstance(self._world, DepWorld):
+            self._world.amplitude_vpp = amplitude_vpp
 
 
 class TruthSensor(PoseSensor):
-    def __init__(self, world: KinematicWorld) -> None:
-        self._world = world
+    """Ground-truth poses; with ``camera_limited`` only of OEMs whose centre the camera sees."""
 
-    def oem_poses_um(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._world.oem_xy_um.copy(), self._world.oem_theta_rad.copy()
+    def __init__(self, world: World, optics: Optics, clock_s: Callable[[], float],
+                 camera_limited: bool) -> None:
+        self._world = world
+        self._optics = optics
+        self._clock_s = clock_s
+        self._camera_limited = camera_limited
+
+    def oem_poses_um(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self._world.advance_to(self._clock_s())
+        xy = self._world.oem_xy_um.copy()
+        seen = np.ones(len(xy), bool)
+        if self._camera_limited:
+            o = self._optics
+            seen = o.camera.in_frame(o.camera.device_to_pixel(xy, o.axis_um()))
+        return xy, self._world.oem_theta_rad.copy(), seen
 
     def device_obstacles(self) -> tuple[np.ndarray, float]:
         return self._world.device.obstacles, self._world.device.resolution_um
+
+
+def _free_bodies(scenario: Scenario, device: DeviceMap, occupied_xy: np.ndarray,
+                 keep_out: list[KeepOut], rng: np.random.Generator) -> FreeBodies:
+    dep = scenario.dep
+    radius = np.concatenate([rng.uniform(*dep.free_debris_diameter_um, dep.free_debris) / 2,
+                             rng.uniform(*dep.cell_diameter_um, dep.cells) / 2])
+    is_cell = np.concatenate([np.zeros(dep.free_debris, bool), np.ones(dep.cells, bool)])
+    if len(radius) == 0:
+        return FreeBodies.empty()
+    xy = place_discs(device.clearance_um(), device.resolution_um, len(radius), float(radius.max()),
+                     [], rng, existing_xy_um=occupied_xy,
+                     min_gap_um=scenario.oems.outer_diameter_um / 2 + float(radius.max()) + 5)
+    return FreeBodies(xy, radius, is_cell)
 
 
 class SimulatedRig:
@@ -141,34 +199,89 @@ class SimulatedRig:
         m = scenario.map
         oem = scenario.oems
         keep_out = area_keep_outs(scenario, margin_um=oem.clearance_radius_um * 2)
-        device = generate_device_map(
+        self.device = generate_device_map(
             width_um=m.width_mm * 1000, height_um=m.height_mm * 1000,
             resolution_um=m.resolution_um, edge_width_um=m.edge_width_um,
             bars=m.static_bars, blobs=m.static_blobs, bar_width_um=m.bar_width_um,
             bar_length_um=m.bar_length_um, blob_diameter_um=m.blob_diameter_um,
             keep_out=keep_out, rng=stream(seed, STREAM_DEVICE_MAP),
         )
+        device = self.device
         placement = stream(seed, STREAM_OEM_PLACEMENT)
         oem_xy = place_discs(device.clearance_um(), device.resolution_um, oem.count,
                              oem.clearance_radius_um * 1.5, keep_out, placement,
                              min_gap_um=oem.clearance_radius_um * 4)
         theta = placement.uniform(-np.pi, np.pi, oem.count)
-        self.world = KinematicWorld(device, oem_xy, theta, oem.outer_diameter_um)
+        self.world: World
+        if scenario.physics == "dep":
+            self.world = self._dep_world(scenario, seed, oem_xy, theta, keep_out)
+        else:
+            self.world = KinematicWorld(device, oem_xy, theta, oem.outer_diameter_um)
         optics = scenario.optics
+        camera = CameraModel(optics.pixel_size_um, optics.camera_rotation_rad, optics.sensor_width_px,
+                             optics.sensor_height_px, optics.distortion_k1, optics.distortion_k2,
+                             optics.distortion_p1, optics.distortion_p2)
+        projector = ProjectorModel((optics.dmd_width_px, optics.dmd_height_px),
+                                   (optics.projector_field_width_um, optics.projector_field_height_um),
+                                   optics.projector_rotation_rad, optics.projector_offset_um,
+                                   optics.projector_k1)
         half_w, half_h = optics.camera_field_width_um / 2, optics.camera_field_height_um / 2
-        start = (float(np.clip(oem_xy[0, 0], half_w, device.width_um - half_w)),
-                 float(np.clip(oem_xy[0, 1], half_h, device.height_um - half_h)))
-        limits = (0.0, 0.0, device.width_um, device.height_um)
+        start_axis = np.array([float(np.clip(oem_xy[0, 0], half_w, max(half_w, device.width_um - half_w))),
+                               float(np.clip(oem_xy[0, 1], half_h, max(half_h, device.height_um - half_h)))])
         st = scenario.stage
-        self.stage = SimXYStage(clock_s, start, limits, st.max_speed_mm_s * 1000,
-                                st.max_acceleration_mm_s2 * 1000, st.settle_time_s)
-        self.projector = SimProjector(self.world, self.stage,
-                                      (optics.dmd_width_px, optics.dmd_height_px),
-                                      (optics.projector_field_width_um,
-                                       optics.projector_field_height_um))
-        self.field = SimFieldGenerator(self.world)
-        self.pose_sensor = TruthSensor(self.world)
+        stage_to_device = st.odometry_scale * rotation(st.odometry_rotation_rad)
+        start = np.linalg.solve(stage_to_device, start_axis)
+        limits = (0.0, 0.0, device.width_um, device.height_um)
+        self.stage = SimXYStage(clock_s, (float(start[0]), float(start[1])), limits,
+                                st.max_speed_mm_s * 1000, st.max_acceleration_mm_s2 * 1000,
+                                st.settle_time_s)
+        self.optics = Optics(self.stage, camera, projector, st.odometry_scale, st.odometry_rotation_rad)
+        self.projector = SimProjector(self.world, self.optics, clock_s)
+        self.field = SimFieldGenerator(self.world, clock_s)
+        self.pose_sensor = TruthSensor(self.world, self.optics, clock_s,
+                                       camera_limited=scenario.physics == "dep")
+        self._clock_s = clock_s
+
+    def _dep_world(self, scenario: Scenario, seed: int, oem_xy: np.ndarray, theta: np.ndarray,
+                   keep_out: list[KeepOut]) -> DepWorld:
+        dep = scenario.dep
+        rng = stream(seed, STREAM_DEP)
+        friction = rng.uniform(*dep.oem_friction_factor, len(oem_xy))
+        patches = []
+        for _ in range(dep.contaminated_patches):
+            x, y = rng.uniform(0, self.device.width_um), rng.uniform(0, self.device.height_um)
+            patches.append(Patch(float(x), float(y), float(rng.uniform(*dep.patch_diameter_um) / 2)))
+        free = _free_bodies(scenario, self.device, oem_xy, keep_out, stream(seed, STREAM_FREE_BODIES))
+        params = DepParameters(
+            step_s=dep.step_s, viscosity_pa_s=dep.viscosity_pa_s, wall_drag_factor=dep.wall_drag_factor,
+            trap_max_force_pn=dep.trap_max_force_pn, trap_saturation_um=dep.trap_saturation_um,
+            trap_capture_radius_um=dep.trap_capture_radius_um, capture_fade_um=dep.capture_fade_um,
+            trap_max_torque_pn_um=dep.trap_max_torque_pn_um, temperature_k=dep.temperature_k,
+            drift_speed_um_s=dep.drift_speed_um_s, drift_length_um=dep.drift_length_um,
+            drift_period_s=dep.drift_period_s, patch_drag_factor=dep.patch_drag_factor)
+        return DepWorld(self.device, oem_xy, theta, scenario.oems.outer_diameter_um, params, rng,
+                        friction, patches, free)
+
+    def oem_truth(self, oem: int) -> dict[str, object]:
+        """Where one OEM truly is now: device um and whether camera and projector field hold it."""
+        self.world.advance_to(self._clock_s())
+        o = self.optics
+        xy = self.world.oem_xy_um[oem]
+        axis = o.axis_um()
+        in_camera = bool(o.camera.in_frame(o.camera.device_to_pixel(xy, axis))[0])
+        rel = (xy - axis) @ rotation(o.camera.rotation_rad)
+        half = np.array(o.projector.field_um) / 2
+        return {"xy_um": [round(float(xy[0]), 3), round(float(xy[1]), 3)],
+                "in_camera": in_camera, "in_projector": bool(np.all(np.abs(rel) <= half))}
 
     def truth(self) -> dict[str, object]:
         """Ground truth for the run record (scoring only; the control loop never reads it)."""
-        return {"oem_travelled_um": [float(v) for v in self.world.travelled_um]}
+        self.world.advance_to(self._clock_s())
+        o = self.optics
+        xy = self.world.oem_xy_um
+        camera_px = o.camera.device_to_pixel(xy, o.axis_um())
+        return {
+            "oem_travelled_um": [float(v) for v in self.world.travelled_um],
+            "oem_xy_um": [[round(float(a), 3), round(float(b), 3)] for a, b in xy],
+            "oem_in_camera": [bool(v) for v in o.camera.in_frame(camera_px)],
+        }

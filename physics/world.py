@@ -65,6 +65,9 @@ class KinematicWorld:
     def set_field(self, on: bool) -> None:
         self.field_on = bool(on)
 
+    def advance_to(self, t_s: float) -> None:
+        """Nothing to integrate: OEMs move only when a pattern is shown."""
+
 
 def place_discs(
     clearance_um: np.ndarray,

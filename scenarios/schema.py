@@ -56,6 +56,27 @@ class OpticsConfig(_Model):
     projector_field_height_um: PositiveFloat = 1700.0
     dmd_width_px: Annotated[int, Field(gt=0)] = 1920
     dmd_height_px: Annotated[int, Field(gt=0)] = 1080
+    # The true camera of the simulated rig (OpenCV's model, focal length = sensor width in px).
+    camera_rotation_rad: float = Field(0.0, description="camera axes relative to the device axes")
+    distortion_k1: float = -0.02
+    distortion_k2: float = 0.0
+    distortion_p1: float = 0.0
+    distortion_p2: float = 0.0
+    vignetting: Annotated[float, Field(ge=0, lt=1)] = Field(
+        0.25, description="illumination loss at the sensor corners (share)")
+    psf_sigma_px: NonNegativeFloat = 1.0
+    bit_depth: Annotated[int, Field(ge=8, le=16)] = 16
+    full_well_e: PositiveFloat = 30000.0
+    read_noise_e: NonNegativeFloat = 2.0
+    background_level: Annotated[float, Field(gt=0, lt=1)] = Field(
+        0.55, description="background brightness as a share of full scale")
+    exposure_ms: PositiveFloat = 10.0
+    scratches: Annotated[int, Field(ge=0)] = Field(
+        2, description="bright substrate defects that overexpose nearby pixels")
+    # The true projector: DMD pixels onto the device, relative to the nominal centred field.
+    projector_rotation_rad: float = 0.0
+    projector_offset_um: tuple[float, float] = (0.0, 0.0)
+    projector_k1: float = Field(0.0, description="radial distortion of the projection (share at the field corner)")
 
     @property
     def camera_field_width_um(self) -> float:
@@ -96,6 +117,12 @@ class OemConfig(MotionLimits):
     cargo_capacity: Annotated[int, Field(ge=1)] = 1
     path_radius_um: PositiveFloat = Field(200.0, description="r_t of Path-following (III-H4)")
     allow_reverse: bool = True
+    # Cogwheel geometry (Fig. 1c, 2a; Zhang et al., PNAS 2019): drawn by the renderer,
+    # matched by the detector.
+    teeth: Annotated[int, Field(ge=0)] = 12
+    tooth_depth_um: NonNegativeFloat = 14.0
+    chamber_diameter_um: PositiveFloat = 110.0
+    aperture_width_um: PositiveFloat = 50.0
 
     @property
     def clearance_radius_um(self) -> float:
@@ -127,6 +154,9 @@ class StageConfig(_Model):
     max_acceleration_mm_s2: PositiveFloat
     max_speed_mm_s: PositiveFloat
     settle_time_s: NonNegativeFloat = 0.2
+    odometry_scale: PositiveFloat = Field(
+        1.0, description="true device travel per um of stage odometry (the s of III-C2)")
+    odometry_rotation_rad: float = Field(0.0, description="the theta of III-C2")
     candidate_count: Annotated[int, Field(ge=1)] = 24
     min_gain: NonNegativeFloat = Field(
         0.05, description="relative improvement a candidate needs before the stage moves"
@@ -181,6 +211,54 @@ class FailureConfig(_Model):
     park_tolerance_um: PositiveFloat = 20.0
 
 
+class DepConfig(_Model):
+    """The DEP light-trap physics of ``physics = "dep"`` (physics/dep.py states the model).
+
+    Defaults: water at room temperature; a trap of some hundreds of pN (II-A) whose
+    top speed over a 200 um OEM's near-wall Stokes drag is about 70 um/s.
+    """
+
+    step_s: PositiveFloat = 0.004
+    viscosity_pa_s: PositiveFloat = 1e-3
+    wall_drag_factor: Annotated[float, Field(ge=1)] = 3.0
+    trap_max_force_pn: PositiveFloat = 400.0
+    trap_saturation_um: PositiveFloat = 10.0
+    trap_capture_radius_um: PositiveFloat = 110.0
+    capture_fade_um: PositiveFloat = 20.0
+    trap_max_torque_pn_um: PositiveFloat = 40000.0
+    temperature_k: PositiveFloat = 295.0
+    oem_friction_factor: tuple[PositiveFloat, PositiveFloat] = Field(
+        (1.0, 1.6), description="per-OEM drag multiplier, drawn from the seed")
+    drift_speed_um_s: NonNegativeFloat = 2.0
+    drift_length_um: PositiveFloat = 1500.0
+    drift_period_s: PositiveFloat = 300.0
+    contaminated_patches: Annotated[int, Field(ge=0)] = 3
+    patch_diameter_um: tuple[PositiveFloat, PositiveFloat] = (150.0, 400.0)
+    patch_drag_factor: Annotated[float, Field(ge=1)] = 3.0
+    free_debris: Annotated[int, Field(ge=0)] = 20
+    free_debris_diameter_um: tuple[PositiveFloat, PositiveFloat] = (8.0, 40.0)
+    cells: Annotated[int, Field(ge=0)] = 10
+    cell_diameter_um: tuple[PositiveFloat, PositiveFloat] = (12.0, 25.0)
+
+    @model_validator(mode="after")
+    def _ranges(self) -> DepConfig:
+        for name in ("oem_friction_factor", "patch_diameter_um", "free_debris_diameter_um",
+                     "cell_diameter_um"):
+            _check_range(getattr(self, name), name)
+        if self.capture_fade_um >= self.trap_capture_radius_um:
+            raise ValueError("capture_fade_um must be below trap_capture_radius_um")
+        return self
+
+
+class ServoConfig(_Model):
+    """Visual servoing of light patterns onto the OEMs that they hold (physics = "dep")."""
+
+    leash_um: PositiveFloat = Field(
+        20.0, description="a pattern farther than this from its observed OEM restarts on it")
+    lost_after_s: PositiveFloat = Field(
+        5.0, description="an OEM unseen this long where it should be visible is lost")
+
+
 class EngineConfig(_Model):
     tick_hz: PositiveFloat = Field(1000.0, description="every module period is a whole number of ticks")
     record_hz: PositiveFloat = 1.0
@@ -193,7 +271,7 @@ class Scenario(_Model):
     name: str
     description: str = ""
     time_limit_s: PositiveFloat
-    physics: Literal["kinematic"] = "kinematic"
+    physics: Literal["kinematic", "dep"] = "kinematic"
     perception: Literal["truth"] = "truth"
     map: MapConfig
     optics: OpticsConfig = OpticsConfig()
@@ -205,6 +283,8 @@ class Scenario(_Model):
     modules: ModulesConfig = ModulesConfig()
     pathfinding: PathfindingConfig = PathfindingConfig()
     failure: FailureConfig = FailureConfig()
+    dep: DepConfig = DepConfig()
+    servo: ServoConfig = ServoConfig()
     engine: EngineConfig = EngineConfig()
 
     @model_validator(mode="after")

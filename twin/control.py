@@ -54,19 +54,25 @@ class EventLog:
 
     def __init__(self) -> None:
         self.rows: list[dict[str, Any]] = []
+        self.listeners: list[Callable[[dict[str, Any]], None]] = []
 
     def add(self, t_s: float, kind: str, **fields: Any) -> None:
-        self.rows.append({"t_s": round(t_s, 6), "event": kind, **fields})
+        row = {"t_s": round(t_s, 6), "event": kind, **fields}
+        self.rows.append(row)
+        for listener in self.listeners:
+            listener(row)
 
 
 class Controller:
     def __init__(self, scenario: Scenario, seed: int, devices: Devices, scheduler: Scheduler,
-                 progress: bool = False) -> None:
+                 progress: bool = False,
+                 event_listeners: list[Callable[[dict[str, Any]], None]] | None = None) -> None:
         self.scenario = scenario
         self.seed = seed
         self.devices = devices
         self.scheduler = scheduler
         self.events = EventLog()
+        self.events.listeners.extend(event_listeners or [])
         self.progress = progress
         self.query_count = 0
         self.query_failures = 0
@@ -81,8 +87,10 @@ class Controller:
         sc = self.scenario
         obstacles, resolution = self.devices.pose_sensor.device_obstacles()
         self.map = LabeledMap.from_obstacles(obstacles, resolution)
-        oem_xy, oem_theta = self.devices.pose_sensor.oem_poses_um()
+        oem_xy, oem_theta, seen = self.devices.pose_sensor.oem_poses_um()
         self.oem_xy = oem_xy.copy()
+        self.oem_seen = seen.copy()
+        self.surveyed = bool(seen.all())
         self.oem_radius_um = sc.oems.outer_diameter_um / 2
         self.clearance_radius_um = sc.oems.clearance_radius_um
         self.pathfinder = PathFinder(self.map.clearance_um, resolution, self.clearance_radius_um,
@@ -128,22 +136,28 @@ class Controller:
                                   len(self.movers.pos), self.movers.n_oems)
         optics = sc.optics
         pattern_radius = sc.oems.pattern_diameter_um / 2
+        self.camera_field_um = (optics.camera_field_width_um, optics.camera_field_height_um)
         self.space = OperatingSpace(optics.projector_field_width_um / 2 - pattern_radius,
                                     optics.projector_field_height_um / 2 - pattern_radius)
         self.stage_xy = np.asarray(self.devices.stage.get_position_um(), float)
         self.box = self.space.box(self.stage_xy)
         dmd = self.devices.projector.get_resolution_px()
-        self.dmd_centre = np.array(dmd, float) / 2
+        self.dmd_centre = (np.array(dmd, float) - 1.0) / 2  # the DMD's optical centre
         self.um_per_dmd_px = np.array([optics.projector_field_width_um / dmd[0],
                                        optics.projector_field_height_um / dmd[1]])
         self.pattern_radius_px = pattern_radius / float(self.um_per_dmd_px.mean())
         self.dt_s = 1.0 / sc.modules.kinematics.rate_hz
         self.tasks = [OemTask() for _ in range(len(oem_xy))]
         self.last_inside_s = np.zeros(len(oem_xy))
-        self._assign_initial_targets()
-        self.devices.field.set_output(True)
+        self.last_seen_s = np.zeros(len(oem_xy))
+        self.servo_restarts = 0
+        if self.surveyed:
+            self._assign_initial_targets(0.0)
+            self.devices.field.set_output(True)
+        else:  # the stage process surveys the device first (III-I1), every module paused
+            self.scheduler.paused = True
 
-    def _assign_initial_targets(self) -> None:
+    def _assign_initial_targets(self, now_s: float) -> None:
         """OR-Tools assignment on path lengths (III-F2), then the first destinations."""
         n_oems, n_targets = len(self.oem_xy), len(self.targets_xy)
         cost = np.full((n_oems, n_targets), np.inf)
@@ -154,10 +168,10 @@ class Controller:
         pairs = dict(assign_targets(cost))
         for i, task in enumerate(self.tasks):
             if i in pairs:
-                self._send_to_target(i, pairs[i], 0.0)
+                self._send_to_target(i, pairs[i], now_s)
             else:
-                self._send_to_parking(i, 0.0)
-        self.events.add(0.0, "assignment", pairs=[[i, j] for i, j in sorted(pairs.items())])
+                self._send_to_parking(i, now_s)
+        self.events.add(now_s, "assignment", pairs=[[i, j] for i, j in sorted(pairs.items())])
 
     # ------------------------------------------------------------------ task transitions
     def _send_to_target(self, oem: int, target: int, now_s: float) -> None:
@@ -221,15 +235,39 @@ class Controller:
 
     # ------------------------------------------------------------------ modules
     def perception_step(self, now_s: float) -> Callable[[], None]:
-        """Ground-truth perception (the paper's simulation): OEM poses from the pose sensor.
+        """OEM poses from the pose sensor, visual servoing of the patterns, lost OEMs.
 
-        As in the paper's simulation, where OEMs are virtual, every OEM's pose is
-        known, inside the camera field or not.
+        An OEM keeps its last observed pose while unseen. A light pattern farther
+        than ``servo.leash_um`` from its OEM's observation restarts on it at rest:
+        the trap has let go or lags too far behind (the paper keeps pattern and
+        OEM close so that the DEP force suffices, IV-C). An active OEM unseen for
+        ``servo.lost_after_s`` while its last pose lies inside the camera field,
+        one radius from its edges, has left the field untrapped: ``oem_out_of_fov``.
         """
-        xy, _theta = self.devices.pose_sensor.oem_poses_um()
+        xy, theta, seen = self.devices.pose_sensor.oem_poses_um()
 
         def apply() -> None:
-            self.oem_xy = xy
+            m = self.movers
+            self.oem_xy = np.where(seen[:, None], xy, self.oem_xy)
+            self.oem_seen = seen
+            self.last_seen_s[seen] = now_s
+            leash = self.scenario.servo.leash_um
+            for i in np.flatnonzero(seen):
+                if not self.tasks[i].active:
+                    continue
+                if np.hypot(*(m.pos[i] - xy[i])) > leash:
+                    m.pos[i] = xy[i]
+                    m.theta[i] = theta[i]
+                    m.vel[i] = 0.0
+                    m.omega[i] = 0.0
+                    self.servo_restarts += 1
+            half = np.array(self.camera_field_um) / 2 - self.oem_radius_um
+            for i in np.flatnonzero(~seen):
+                task = self.tasks[i]
+                in_view = bool(np.all(np.abs(self.oem_xy[i] - self.stage_xy) <= half))
+                if (task.active and in_view
+                        and now_s - self.last_seen_s[i] > self.scenario.servo.lost_after_s):
+                    self._fail(i, "oem_out_of_fov", now_s)
 
         return apply
 
@@ -357,7 +395,7 @@ class Controller:
         xy = m.pos[: m.n_oems]
         box = self.box
         lit = ((xy[:, 0] >= box[0]) & (xy[:, 0] <= box[2]) & (xy[:, 1] >= box[1])
-               & (xy[:, 1] <= box[3]))
+               & (xy[:, 1] <= box[3]) & self.oem_seen & m.enabled[: m.n_oems])
         uv = (xy[lit] - self.stage_xy) / self.um_per_dmd_px + self.dmd_centre
         self.devices.projector.show_patterns_px(uv, m.theta[: m.n_oems][lit], self.pattern_radius_px)
 
@@ -379,6 +417,8 @@ class Controller:
         period_s = 1.0 / sc.modules.stage_planning.rate_hz
         timing = self.scheduler.timings["stage_planning"]
         speeds = np.full(self.movers.n_oems, sc.oems.max_speed_mm_s * 1e3)
+        if not self.surveyed:
+            yield from self._survey()
         k = 0
         while True:
             started = time.perf_counter()  # wall time feeds timing.json only
@@ -423,6 +463,38 @@ class Controller:
                 k = int(self.scheduler.now_s() / period_s) + 1
                 delay_s = k * period_s - self.scheduler.now_s()
             yield self.scheduler.wait(delay_s, priority=0)
+
+    def _survey(self) -> Generator[Any, Any, None]:
+        """Initialisation (III-I1): tile the device with camera fields until every OEM is seen.
+
+        Runs before any other module, field off; then assigns the first targets.
+        """
+        x0, y0, x1, y1 = self.devices.stage.get_limits_um()
+        half_w, half_h = self.camera_field_um[0] / 2, self.camera_field_um[1] / 2
+        xs = np.arange(x0 + half_w, max(x0 + half_w, x1 - half_w) + 0.9 * half_w, 1.8 * half_w)
+        ys = np.arange(y0 + half_h, max(y0 + half_h, y1 - half_h) + 0.9 * half_h, 1.8 * half_h)
+        seen_ever = self.oem_seen.copy()
+        for y in ys:
+            for x in (xs if len(seen_ever) and not seen_ever.all() else []):
+                duration = self.devices.stage.set_position_um(float(min(x, x1)), float(min(y, y1)))
+                yield self.scheduler.wait(duration, priority=0)
+                while self.devices.stage.is_busy():
+                    yield self.scheduler.wait(1.0 / self.scheduler.tick_hz, priority=0)
+                xy, _theta, seen = self.devices.pose_sensor.oem_poses_um()
+                fresh = seen & ~seen_ever
+                self.oem_xy[fresh] = xy[fresh]
+                seen_ever |= seen
+        if not seen_ever.all():
+            missing = np.flatnonzero(~seen_ever).tolist()
+            raise RuntimeError(f"the initial survey did not find OEMs {missing}")
+        self.movers.pos[: self.movers.n_oems] = self.oem_xy
+        self.stage_xy = np.asarray(self.devices.stage.get_position_um(), float)
+        self.box = self.space.box(self.stage_xy)
+        self.last_seen_s[:] = self.scheduler.now_s()
+        self.surveyed = True
+        self._assign_initial_targets(self.scheduler.now_s())
+        self.devices.field.set_output(True)
+        self.scheduler.paused = False
 
     def attach(self) -> None:
         """Register every module with the scheduler at its configured rate."""

@@ -41,7 +41,15 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     scheduler = Scheduler(tick_hz=scenario.engine.tick_hz, realtime=realtime)
     rig = SimulatedRig(scenario, seed, clock_s=scheduler.now_s)
     devices = Devices(rig.stage, rig.projector, rig.field, rig.pose_sensor)
-    controller = Controller(scenario, seed, devices, scheduler, progress=progress)
+    failure_truth: dict[int, dict[str, Any]] = {}
+
+    def score_failure(row: dict[str, Any]) -> None:
+        # Composition layer: the rig's truth at the moment the loop decides a failure.
+        if row["event"] == "failure":
+            failure_truth[row["oem"]] = rig.oem_truth(row["oem"])
+
+    controller = Controller(scenario, seed, devices, scheduler, progress=progress,
+                            event_listeners=[score_failure])
     setup_wall_s = time.perf_counter() - wall_start
     controller.attach()
     limit_s = scenario.time_limit_s if time_limit_s is None else time_limit_s
@@ -49,7 +57,7 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     end_s = scheduler.run(limit_s)
     run_wall_s = time.perf_counter() - run_wall_start
     controller.finalise(end_s)
-    record = _result(scenario, seed, controller, rig, end_s)
+    record = _result(scenario, seed, controller, rig, end_s, failure_truth)
     timing = {
         "schema": "oemtwin.timing/1",
         "realtime": realtime,
@@ -78,11 +86,12 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
 
 
 def _result(scenario: Scenario, seed: int, controller: Controller, rig: SimulatedRig,
-            end_s: float) -> dict[str, Any]:
+            end_s: float, failure_truth: dict[int, dict[str, Any]]) -> dict[str, Any]:
     truth = rig.truth()
     oems = []
     for i, task in enumerate(controller.tasks):
         oems.append({
+            "truth_at_failure": failure_truth.get(i),
             "id": i,
             "outcome": "success" if task.phase.value == "parked" else "failure",
             "failure_cause": task.failure_cause,
@@ -105,6 +114,9 @@ def _result(scenario: Scenario, seed: int, controller: Controller, rig: Simulate
                     "released": int((controller.target_state == 3).sum())},
         "pathfinding": {"queries": controller.query_count, "failures": controller.query_failures},
         "stage_moves": controller.stage_moves,
+        "servo_restarts": controller.servo_restarts,
+        "physics": scenario.physics,
+        "perception": scenario.perception,
     }
     record["metrics"] = table_one_metrics(record)
     return record

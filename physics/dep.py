@@ -1,0 +1,311 @@
+"""OEMs in DEP light traps: overdamped rigid bodies in a pymunk space.
+
+Units: um, s, pN (so a viscosity of 1e-3 Pa s is 1e-3 pN s/um^2). Frame: the
+device map (um).
+
+Every body is overdamped (inertia is negligible at this scale, III-H): at each
+fixed step its velocity is the sum of the forces on it over its drag, plus the
+local drift flow and a Brownian term, and pymunk resolves the contacts between
+OEMs, free debris, cells and the device's static structures. Drag is Stokes'
+drag of a sphere of the body's radius times a near-wall factor (the bodies sit
+on the substrate), times each OEM's friction factor, times the drag factor of a
+contaminated patch where the OEM is on one.
+
+The DEP trap of a light pattern pulls every OEM within its capture radius
+toward the pattern's centre with a force ``F_max * tanh(d / d_s)``, which fades
+linearly to zero over the last ``capture_fade_um`` before the capture radius,
+and turns it toward the pattern's orientation with a torque
+``tau_max * sin(dtheta)``. The trap force scales with the square of the field
+amplitude (DEP goes as E^2) and is zero with the field off. A pattern moving
+faster than ``F_max / drag`` leaves its OEM behind; past the capture radius the
+OEM is free and drifts.
+
+The world integrates lazily: :meth:`DepWorld.advance_to` takes whole fixed
+steps up to the clock's now; light patterns and the field are piecewise
+constant between calls.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import pymunk
+import pymunk.batch as batch
+
+from physics.device_map import DeviceMap
+
+BOLTZMANN_PN_UM_PER_K = 1.380649e-5  # k_B in pN um / K
+_KIND_OEM, _KIND_DEBRIS, _KIND_CELL = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class DepParameters:
+    """Physical constants of one run (see the module docstring for the model)."""
+
+    step_s: float = 0.004
+    viscosity_pa_s: float = 1e-3
+    wall_drag_factor: float = 3.0
+    trap_max_force_pn: float = 400.0
+    trap_saturation_um: float = 10.0
+    trap_capture_radius_um: float = 110.0
+    capture_fade_um: float = 20.0
+    trap_max_torque_pn_um: float = 40000.0
+    temperature_k: float = 295.0
+    drift_speed_um_s: float = 2.0
+    drift_length_um: float = 1500.0
+    drift_period_s: float = 300.0
+    patch_drag_factor: float = 3.0
+    nominal_amplitude_vpp: float = 30.0
+
+
+@dataclass(frozen=True)
+class Patch:
+    """A contaminated disc of the substrate where drag is higher (device frame, um)."""
+
+    x_um: float
+    y_um: float
+    radius_um: float
+
+
+@dataclass
+class FreeBodies:
+    """Debris and cells that float free (device frame)."""
+
+    xy_um: np.ndarray  # (m, 2)
+    radius_um: np.ndarray  # (m,)
+    is_cell: np.ndarray  # (m,) bool
+
+    @staticmethod
+    def empty() -> FreeBodies:
+        return FreeBodies(np.zeros((0, 2)), np.zeros(0), np.zeros(0, bool))
+
+
+class DriftFlow:
+    """A seeded, smooth, divergence-free flow field varying slowly in time (um/s).
+
+    The sum of a few stream-function modes ``psi = a sin(k.x + w t + phi)``; the
+    velocity is the curl of psi, so the flow neither piles bodies up nor empties
+    regions. Its RMS speed is ``speed_um_s``.
+    """
+
+    def __init__(self, rng: np.random.Generator, speed_um_s: float, length_um: float,
+                 period_s: float, modes: int = 4) -> None:
+        angle = rng.uniform(0, 2 * np.pi, modes)
+        wavenumber = 2 * np.pi / (length_um * rng.uniform(0.7, 1.4, modes))
+        self._k = np.stack([np.cos(angle), np.sin(angle)], axis=1) * wavenumber[:, None]
+        self._w = 2 * np.pi / (period_s * rng.uniform(0.7, 1.4, modes))
+        self._phase = rng.uniform(0, 2 * np.pi, modes)
+        # Each mode's speed amplitude is a*|k|; the RMS of a sine is 1/sqrt(2).
+        per_mode = speed_um_s * np.sqrt(2.0 / modes) if speed_um_s > 0 else 0.0
+        self._a = per_mode / wavenumber
+
+    def velocity_um_s(self, xy_um: np.ndarray, t_s: float) -> np.ndarray:
+        arg = xy_um @ self._k.T + self._w * t_s + self._phase  # (n, modes)
+        c = np.cos(arg) * self._a
+        # v = (d psi/dy, -d psi/dx)
+        return np.stack([c @ self._k[:, 1], -(c @ self._k[:, 0])], axis=1)
+
+
+def _static_segments(device: DeviceMap) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    """Outlines of the device's obstacles as segments (um), from OpenCV contours."""
+    mask = np.ascontiguousarray(device.obstacles.astype(np.uint8))
+    contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
+    res = device.resolution_um
+    segments = []
+    for contour in contours:
+        pts = cv2.approxPolyDP(contour, 1.0, closed=True).reshape(-1, 2).astype(float)
+        pts = (pts + 0.5) * res
+        if len(pts) == 1:
+            segments.append((tuple(pts[0]), tuple(pts[0])))
+            continue
+        for a, b in zip(pts, np.roll(pts, -1, axis=0)):
+            segments.append(((float(a[0]), float(a[1])), (float(b[0]), float(b[1]))))
+    return segments
+
+
+@dataclass
+class DepWorld:
+    """The physical world of a ``physics = "dep"`` run."""
+
+    device: DeviceMap
+    oem_xy_um: np.ndarray  # (n, 2)
+    oem_theta_rad: np.ndarray  # (n,)
+    oem_diameter_um: float
+    params: DepParameters
+    rng: np.random.Generator
+    oem_friction: np.ndarray  # (n,) drag multipliers
+    patches: list[Patch] = field(default_factory=list)
+    free: FreeBodies = field(default_factory=FreeBodies.empty)
+    field_on: bool = True
+    amplitude_vpp: float = 30.0
+    t_s: float = 0.0
+    patterns_xy_um: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    patterns_theta_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    patterns_radius_um: float = 0.0
+    steps: int = 0
+
+    def __post_init__(self) -> None:
+        p = self.params
+        n, m = len(self.oem_xy_um), len(self.free.xy_um)
+        self.oem_xy_um = np.asarray(self.oem_xy_um, float).copy()
+        self.oem_theta_rad = np.asarray(self.oem_theta_rad, float).copy()
+        self.travelled_um = np.zeros(n)
+        self.flow = DriftFlow(self.rng, p.drift_speed_um_s, p.drift_length_um, p.drift_period_s)
+        radius = np.concatenate([np.full(n, self.oem_diameter_um / 2), self.free.radius_um])
+        self.kind = np.concatenate([np.full(n, _KIND_OEM),
+                                    np.where(self.free.is_cell, _KIND_CELL, _KIND_DEBRIS)])
+        eta = p.viscosity_pa_s  # pN s / um^2
+        friction = np.concatenate([self.oem_friction, np.ones(m)])
+        self._drag = 6 * np.pi * eta * radius * p.wall_drag_factor * friction  # pN s / um
+        self._rot_drag = 8 * np.pi * eta * radius**3 * p.wall_drag_factor * friction
+        kt = BOLTZMANN_PN_UM_PER_K * p.temperature_k
+        self._brownian_um = np.sqrt(2 * kt / self._drag * p.step_s)
+        self._brownian_rad = np.sqrt(2 * kt / self._rot_drag * p.step_s)
+        self._patch_xy = np.array([[q.x_um, q.y_um] for q in self.patches]).reshape(-1, 2)
+        self._patch_r = np.array([q.radius_um for q in self.patches])
+
+        self.space = pymunk.Space()
+        self.space.iterations = 20
+        for (a, b) in _static_segments(self.device):
+            shape = pymunk.Segment(self.space.static_body, a, b, self.device.resolution_um / 2)
+            shape.friction = 0.0
+            self.space.add(shape)
+        xy = np.vstack([self.oem_xy_um, self.free.xy_um])
+        theta = np.concatenate([self.oem_theta_rad, np.zeros(m)])
+        self._bodies = []
+        for k in range(n + m):
+            # Mass and moment only shape the contact solver; motion is overdamped.
+            body = pymunk.Body(1.0, pymunk.moment_for_circle(1.0, 0, float(radius[k])))
+            body.position = float(xy[k, 0]), float(xy[k, 1])
+            body.angle = float(theta[k])
+            shape = pymunk.Circle(body, float(radius[k]))
+            shape.friction = 0.0
+            shape.elasticity = 0.0
+            self.space.add(body, shape)
+            self._bodies.append(body)
+        self._radius = radius
+        self._n_oems = n
+        self._state_fields = batch.BodyFields.BODY_ID | batch.BodyFields.POSITION | batch.BodyFields.ANGLE
+        self._velocity_fields = batch.BodyFields.VELOCITY | batch.BodyFields.ANGULAR_VELOCITY
+        self._read = batch.Buffer()
+        self._write = batch.Buffer()
+        self._order = self._native_order()
+        self._xy = xy.copy()
+        self._theta = theta.copy()
+
+    # ---------------------------------------------------------------- bookkeeping
+    def _native_order(self) -> np.ndarray:
+        """Row of each of our bodies in pymunk's native iteration order."""
+        self._read.clear()
+        batch.get_space_bodies(self.space, self._state_fields, self._read)
+        ids = np.frombuffer(self._read.int_buf(), dtype=np.uintp)
+        row_of_id = {int(body_id): row for row, body_id in enumerate(ids)}
+        self._n_native = len(ids)  # the static body is listed once it holds shapes
+        return np.array([row_of_id[body.id] for body in self._bodies], dtype=np.int64)
+
+    def _pull_state(self) -> None:
+        self._read.clear()
+        batch.get_space_bodies(self.space, self._state_fields, self._read)
+        layout = batch.get_body_layout(self._state_fields)
+        rows = np.frombuffer(self._read.float_buf(), dtype=np.float64).reshape(-1, layout.float_stride)
+        rows = rows[self._order]
+        a = layout[batch.BodyFields.ANGLE][0]
+        p = layout[batch.BodyFields.POSITION][0]
+        self._theta = rows[:, a].copy()
+        self._xy = rows[:, p:p + 2].copy()
+
+    def _push_velocity(self, v_um_s: np.ndarray, omega_rad_s: np.ndarray) -> None:
+        layout = batch.get_body_layout(self._velocity_fields)
+        rows = np.zeros((self._n_native, layout.float_stride))
+        vo = layout[batch.BodyFields.VELOCITY][0]
+        wo = layout[batch.BodyFields.ANGULAR_VELOCITY][0]
+        rows[self._order, vo:vo + 2] = v_um_s
+        rows[self._order, wo] = omega_rad_s
+        self._write.set_float_buf(memoryview(np.ascontiguousarray(rows).ravel()))
+        batch.set_space_bodies(self.space, self._velocity_fields, self._write)
+
+    # ---------------------------------------------------------------- devices
+    def show_patterns(self, xy_um: np.ndarray, theta_rad: np.ndarray, radius_um: float) -> None:
+        """Light patterns in the device frame, held until the next call."""
+        self.patterns_xy_um = np.asarray(xy_um, float).reshape(-1, 2).copy()
+        self.patterns_theta_rad = np.asarray(theta_rad, float).reshape(-1).copy()
+        self.patterns_radius_um = float(radius_um)
+
+    def set_field(self, on: bool) -> None:
+        self.field_on = bool(on)
+
+    # ---------------------------------------------------------------- dynamics
+    def trap_force_pn(self, xy_um: np.ndarray, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """DEP force (n, 2) in pN and torque (n,) in pN um on OEMs at these poses."""
+        p = self.params
+        n = len(xy_um)
+        force = np.zeros((n, 2))
+        torque = np.zeros(n)
+        if not self.field_on or len(self.patterns_xy_um) == 0 or n == 0:
+            return force, torque
+        scale = (self.amplitude_vpp / p.nominal_amplitude_vpp) ** 2
+        delta = self.patterns_xy_um[None, :, :] - xy_um[:, None, :]  # (n, k, 2)
+        d = np.sqrt((delta**2).sum(axis=2))
+        fade = np.clip((p.trap_capture_radius_um - d) / p.capture_fade_um, 0.0, 1.0)
+        magnitude = scale * p.trap_max_force_pn * np.tanh(d / p.trap_saturation_um) * fade
+        unit = delta / np.maximum(d, 1e-9)[:, :, None]
+        force = (magnitude[:, :, None] * unit).sum(axis=1)
+        dtheta = self.patterns_theta_rad[None, :] - theta_rad[:, None]
+        torque = (scale * p.trap_max_torque_pn_um * np.sin(dtheta) * fade).sum(axis=1)
+        return force, torque
+
+    def _drag_factor_here(self) -> np.ndarray:
+        if len(self._patch_r) == 0:
+            return np.ones(len(self._xy))
+        d = np.linalg.norm(self._xy[:, None, :] - self._patch_xy[None, :, :], axis=2)
+        on_patch = (d < self._patch_r[None, :]).any(axis=1) & (self.kind == _KIND_OEM)
+        return np.where(on_patch, self.params.patch_drag_factor, 1.0)
+
+    def step(self) -> None:
+        """One fixed step of ``params.step_s``."""
+        p = self.params
+        n = self._n_oems
+        force = np.zeros_like(self._xy)
+        torque = np.zeros(len(self._xy))
+        force[:n], torque[:n] = self.trap_force_pn(self._xy[:n], self._theta[:n])
+        factor = self._drag_factor_here()
+        velocity = force / (self._drag * factor)[:, None] + self.flow.velocity_um_s(self._xy, self.t_s)
+        omega = torque / (self._rot_drag * factor)
+        noise = self.rng.standard_normal((len(self._xy), 3))
+        velocity += noise[:, :2] * (self._brownian_um / p.step_s)[:, None]
+        omega += noise[:, 2] * self._brownian_rad / p.step_s
+        self._push_velocity(velocity, omega)
+        before = self._xy[:n].copy()
+        self.space.step(p.step_s)
+        self._pull_state()
+        self.travelled_um += np.linalg.norm(self._xy[:n] - before, axis=1)
+        self.t_s = (self.steps + 1) * p.step_s
+        self.steps += 1
+        self.oem_xy_um = self._xy[:n].copy()
+        self.oem_theta_rad = self._theta[:n].copy()
+
+    def advance_to(self, t_s: float) -> None:
+        """Integrate whole fixed steps up to ``t_s`` (s); never backwards."""
+        target_steps = int(np.floor(t_s / self.params.step_s + 1e-9))
+        while self.steps < target_steps:
+            self.step()
+
+    @property
+    def free_xy_um(self) -> np.ndarray:
+        return self._xy[self._n_oems:].copy()
+
+    @property
+    def free_theta_rad(self) -> np.ndarray:
+        return self._theta[self._n_oems:].copy()
+
+    def overlaps_um(self) -> float:
+        """The deepest overlap (um) between any two bodies now; 0 when none touch."""
+        xy, r = self._xy, self._radius
+        if len(xy) < 2:
+            return 0.0
+        d = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2)
+        depth = r[:, None] + r[None, :] - d
+        np.fill_diagonal(depth, -np.inf)
+        return float(max(depth.max(), 0.0))

@@ -1,0 +1,145 @@
+"""The true optics of the simulated rig: camera model and projector mapping.
+
+Frames: device (um); camera pixels (u, v) with u along the camera's x axis and
+v along its y axis (row index), origin at the first pixel's centre; DMD pixels
+likewise. The camera follows OpenCV's pinhole-plus-distortion model with the
+focal length fixed at the sensor width in pixels (the normalised coordinates
+then run over about +-0.5), so that ``camera_matrix`` and ``dist_coeffs`` are
+what ``cv2.calibrateCamera`` would estimate. A microscope is telecentric
+enough that the device plane maps to the undistorted image by a similarity:
+rotation by ``rotation_rad`` and scale ``1 / pixel_size_um``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+def rotation(theta_rad: float) -> np.ndarray:
+    c, s = np.cos(theta_rad), np.sin(theta_rad)
+    return np.array([[c, -s], [s, c]])
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    pixel_size_um: float
+    rotation_rad: float
+    width_px: int
+    height_px: int
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+
+    @property
+    def focal_px(self) -> float:
+        return float(self.width_px)
+
+    @property
+    def principal_px(self) -> tuple[float, float]:
+        return (self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0
+
+    @property
+    def camera_matrix(self) -> np.ndarray:
+        cx, cy = self.principal_px
+        f = self.focal_px
+        return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def dist_coeffs(self) -> np.ndarray:
+        return np.array([self.k1, self.k2, self.p1, self.p2, 0.0])
+
+    @property
+    def field_um(self) -> tuple[float, float]:
+        return self.width_px * self.pixel_size_um, self.height_px * self.pixel_size_um
+
+    def device_to_undistorted_px(self, xy_um: np.ndarray, centre_um: np.ndarray) -> np.ndarray:
+        """Device points (n, 2) to undistorted pixels with the optical axis at ``centre_um``."""
+        rel = (np.asarray(xy_um, float).reshape(-1, 2) - np.asarray(centre_um, float))
+        uv = rel @ rotation(self.rotation_rad) / self.pixel_size_um  # R^T applied to rows
+        return uv + np.asarray(self.principal_px)
+
+    def undistorted_to_device_um(self, uv_px: np.ndarray, centre_um: np.ndarray) -> np.ndarray:
+        rel = (np.asarray(uv_px, float).reshape(-1, 2) - np.asarray(self.principal_px)) * self.pixel_size_um
+        return rel @ rotation(self.rotation_rad).T + np.asarray(centre_um, float)
+
+    def distort_px(self, uv_px: np.ndarray) -> np.ndarray:
+        """Undistorted to distorted (observed) pixels, by OpenCV's model."""
+        uv = np.asarray(uv_px, float).reshape(-1, 2)
+        if len(uv) == 0:
+            return uv.copy()
+        cx, cy = self.principal_px
+        f = self.focal_px
+        normal = np.column_stack([(uv[:, 0] - cx) / f, (uv[:, 1] - cy) / f, np.ones(len(uv))])
+        projected, _ = cv2.projectPoints(normal, np.zeros(3), np.zeros(3), self.camera_matrix,
+                                         self.dist_coeffs)
+        return projected.reshape(-1, 2)
+
+    def undistort_px(self, uv_px: np.ndarray) -> np.ndarray:
+        """Observed pixels to undistorted pixels (OpenCV's iterative inverse)."""
+        uv = np.asarray(uv_px, float).reshape(-1, 1, 2)
+        if len(uv) == 0:
+            return uv.reshape(0, 2)
+        out = cv2.undistortPoints(uv, self.camera_matrix, self.dist_coeffs, P=self.camera_matrix,
+                                  criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-9))
+        return out.reshape(-1, 2)
+
+    def device_to_pixel(self, xy_um: np.ndarray, centre_um: np.ndarray) -> np.ndarray:
+        return self.distort_px(self.device_to_undistorted_px(xy_um, centre_um))
+
+    def in_frame(self, uv_px: np.ndarray, margin_px: float = 0.0) -> np.ndarray:
+        uv = np.asarray(uv_px, float).reshape(-1, 2)
+        return ((uv[:, 0] >= -0.5 + margin_px) & (uv[:, 0] <= self.width_px - 0.5 - margin_px)
+                & (uv[:, 1] >= -0.5 + margin_px) & (uv[:, 1] <= self.height_px - 0.5 - margin_px))
+
+    def undistortion_grid_px(self) -> np.ndarray:
+        """For every observed pixel, its undistorted position: (h, w, 2) float32.
+
+        The renderer draws in undistorted coordinates and samples through this grid.
+        """
+        u, v = np.meshgrid(np.arange(self.width_px, dtype=np.float32),
+                           np.arange(self.height_px, dtype=np.float32))
+        grid = np.stack([u, v], axis=2).reshape(-1, 1, 2)
+        if not np.any(self.dist_coeffs):
+            return grid.reshape(self.height_px, self.width_px, 2)
+        out = cv2.undistortPoints(grid, self.camera_matrix, self.dist_coeffs, P=self.camera_matrix)
+        return out.reshape(self.height_px, self.width_px, 2).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class ProjectorModel:
+    """DMD pixels onto the device, relative to the camera's optical axis.
+
+    The nominal mapping centres the DMD on the optical axis with
+    ``field_um / resolution_px`` um per DMD pixel along the device axes; the
+    true one adds a rotation, an offset and a radial distortion ``k1`` (the
+    relative stretch at the field corner).
+    """
+
+    resolution_px: tuple[int, int]
+    field_um: tuple[float, float]
+    rotation_rad: float = 0.0
+    offset_um: tuple[float, float] = (0.0, 0.0)
+    k1: float = 0.0
+
+    @property
+    def um_per_px(self) -> np.ndarray:
+        return np.array([self.field_um[0] / self.resolution_px[0],
+                         self.field_um[1] / self.resolution_px[1]])
+
+    @property
+    def centre_px(self) -> np.ndarray:
+        return (np.array(self.resolution_px, float) - 1.0) / 2.0
+
+    def dmd_to_device_um(self, uv_px: np.ndarray, axis_um: np.ndarray, camera_rotation_rad: float
+                         ) -> np.ndarray:
+        uv = np.asarray(uv_px, float).reshape(-1, 2)
+        rel = (uv - self.centre_px) * self.um_per_px
+        half = np.array(self.field_um) / 2.0
+        rho2 = ((rel / half) ** 2).sum(axis=1) / 2.0  # 1 at the field corner
+        rel = rel * (1.0 + self.k1 * rho2)[:, None]
+        rel = rel @ rotation(self.rotation_rad + camera_rotation_rad).T + np.asarray(self.offset_um)
+        return rel + np.asarray(axis_um, float)
