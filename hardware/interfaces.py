@@ -7,8 +7,39 @@ Units are in the method names. Every backend must pass
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera image: ``image`` is (height, width) uint16, read out at ``timestamp_s``."""
+
+    image: np.ndarray
+    timestamp_s: float
+    exposure_ms: float
+
+
+class Camera(ABC):
+    """A monochrome scientific camera."""
+
+    @abstractmethod
+    def snap(self) -> Frame:
+        """Expose and read out one frame now."""
+
+    @abstractmethod
+    def get_shape_px(self) -> tuple[int, int]:
+        """(height, width) of a frame."""
+
+    @abstractmethod
+    def get_bit_depth(self) -> int: ...
+
+    @abstractmethod
+    def get_exposure_ms(self) -> float: ...
+
+    @abstractmethod
+    def set_exposure_ms(self, exposure_ms: float) -> None: ...
 
 
 class XYStage(ABC):

@@ -11,11 +11,13 @@ from collections.abc import Callable
 
 import numpy as np
 
-from hardware.interfaces import FieldGenerator, PoseSensor, Projector, XYStage
+from hardware.interfaces import Camera, FieldGenerator, Frame, PoseSensor, Projector, XYStage
 from physics.dep import DepParameters, DepWorld, FreeBodies, Patch
 from physics.device_map import DeviceMap, KeepOut, generate_device_map
 from physics.optics import CameraModel, ProjectorModel, rotation
+from physics.render import BrightfieldRenderer, CogwheelGeometry, Scene
 from physics.world import KinematicWorld, place_discs
+from scenarios.loader import ScenarioError
 from scenarios.schema import Scenario
 
 # SeedSequence spawn keys of the physical world's random streams (the twin uses 200+).
@@ -23,6 +25,7 @@ STREAM_DEVICE_MAP = 101
 STREAM_OEM_PLACEMENT = 102
 STREAM_DEP = 103
 STREAM_FREE_BODIES = 104
+STREAM_RENDERER = 105
 
 World = KinematicWorld | DepWorld
 
@@ -155,6 +158,54 @@ class SimFieldGenerator(FieldGenerator):
             self._world.amplitude_vpp = amplitude_vpp
 
 
+class SimCamera(Camera):
+    """Frames rendered from the physical world at the stage's current position."""
+
+    def __init__(self, world: World, optics: Optics, clock_s: Callable[[], float],
+                 renderer_factory: Callable[[], BrightfieldRenderer], bit_depth: int,
+                 exposure_ms: float) -> None:
+        self._world = world
+        self._optics = optics
+        self._clock_s = clock_s
+        self._factory = renderer_factory
+        self._renderer: BrightfieldRenderer | None = None  # built on the first snap (~1 s)
+        self._bit_depth = bit_depth
+        self._nominal_exposure_ms = exposure_ms
+        self._exposure_ms = exposure_ms
+
+    def scene(self) -> Scene:
+        w = self._world
+        if isinstance(w, DepWorld):
+            return Scene(w.oem_xy_um, w.oem_theta_rad, w.free_xy_um, w.free_theta_rad,
+                         w.free.radius_um, w.free.is_cell)
+        empty = np.zeros(0)
+        return Scene(w.oem_xy_um, w.oem_theta_rad, np.zeros((0, 2)), empty, empty,
+                     np.zeros(0, bool))
+
+    def snap(self) -> Frame:
+        now = self._clock_s()
+        self._world.advance_to(now)
+        if self._renderer is None:
+            self._renderer = self._factory()
+        image = self._renderer.render(self._optics.axis_um(), self.scene(),
+                                      exposure_gain=self._exposure_ms / self._nominal_exposure_ms)
+        return Frame(image, now, self._exposure_ms)
+
+    def get_shape_px(self) -> tuple[int, int]:
+        return self._optics.camera.height_px, self._optics.camera.width_px
+
+    def get_bit_depth(self) -> int:
+        return self._bit_depth
+
+    def get_exposure_ms(self) -> float:
+        return self._exposure_ms
+
+    def set_exposure_ms(self, exposure_ms: float) -> None:
+        if not exposure_ms > 0:
+            raise ValueError(f"exposure must be positive (got {exposure_ms} ms)")
+        self._exposure_ms = float(exposure_ms)
+
+
 class TruthSensor(PoseSensor):
     """Ground-truth poses; with ``camera_limited`` only of OEMs whose centre the camera sees."""
 
@@ -178,6 +229,23 @@ class TruthSensor(PoseSensor):
         return self._world.device.obstacles, self._world.device.resolution_um
 
 
+def _place_oems(device: DeviceMap, count: int, clearance_radius_um: float,
+                keep_out: list[KeepOut], rng: np.random.Generator) -> np.ndarray:
+    """OEM start positions, well apart; on a crowded device the spacing shrinks step by step
+    (deterministically) down to patterns that just do not overlap."""
+    clearance = device.clearance_um()
+    share = 1.0
+    while True:
+        try:
+            return place_discs(clearance, device.resolution_um, count,
+                               clearance_radius_um * (1.0 + 0.5 * share), keep_out, rng,
+                               min_gap_um=clearance_radius_um * (2.0 + 2.0 * share))
+        except ValueError:
+            if share <= 0.0:
+                raise
+            share = max(0.0, share - 0.25)
+
+
 def _free_bodies(scenario: Scenario, device: DeviceMap, occupied_xy: np.ndarray,
                  keep_out: list[KeepOut], rng: np.random.Generator) -> FreeBodies:
     dep = scenario.dep
@@ -196,6 +264,13 @@ class SimulatedRig:
     """The simulated devices of one run, sharing one physical world."""
 
     def __init__(self, scenario: Scenario, seed: int, clock_s: Callable[[], float]) -> None:
+        """Raises ScenarioError when the seed's device cannot hold what the scenario asks."""
+        try:
+            self._build(scenario, seed, clock_s)
+        except ValueError as exc:
+            raise ScenarioError(f"scenario {scenario.name!r}, seed {seed}: {exc}") from None
+
+    def _build(self, scenario: Scenario, seed: int, clock_s: Callable[[], float]) -> None:
         m = scenario.map
         oem = scenario.oems
         keep_out = area_keep_outs(scenario, margin_um=oem.clearance_radius_um * 2)
@@ -208,9 +283,7 @@ class SimulatedRig:
         )
         device = self.device
         placement = stream(seed, STREAM_OEM_PLACEMENT)
-        oem_xy = place_discs(device.clearance_um(), device.resolution_um, oem.count,
-                             oem.clearance_radius_um * 1.5, keep_out, placement,
-                             min_gap_um=oem.clearance_radius_um * 4)
+        oem_xy = _place_oems(device, oem.count, oem.clearance_radius_um, keep_out, placement)
         theta = placement.uniform(-np.pi, np.pi, oem.count)
         self.world: World
         if scenario.physics == "dep":
@@ -240,6 +313,19 @@ class SimulatedRig:
         self.field = SimFieldGenerator(self.world, clock_s)
         self.pose_sensor = TruthSensor(self.world, self.optics, clock_s,
                                        camera_limited=scenario.physics == "dep")
+        self.oem_geometry = CogwheelGeometry(oem.outer_diameter_um, oem.teeth, oem.tooth_depth_um,
+                                             oem.chamber_diameter_um, oem.aperture_width_um)
+
+        def renderer() -> BrightfieldRenderer:
+            return BrightfieldRenderer(
+                device, camera, self.oem_geometry, stream(seed, STREAM_RENDERER),
+                vignetting=optics.vignetting, psf_sigma_px=optics.psf_sigma_px,
+                bit_depth=optics.bit_depth, full_well_e=optics.full_well_e,
+                read_noise_e=optics.read_noise_e, background_level=optics.background_level,
+                scratches=optics.scratches)
+
+        self.camera = SimCamera(self.world, self.optics, clock_s, renderer, optics.bit_depth,
+                                optics.exposure_ms)
         self._clock_s = clock_s
 
     def _dep_world(self, scenario: Scenario, seed: int, oem_xy: np.ndarray, theta: np.ndarray,
@@ -273,6 +359,59 @@ class SimulatedRig:
         half = np.array(o.projector.field_um) / 2
         return {"xy_um": [round(float(xy[0]), 3), round(float(xy[1]), 3)],
                 "in_camera": in_camera, "in_projector": bool(np.all(np.abs(rel) <= half))}
+
+    def frame_truth(self) -> dict[str, object]:
+        """What a frame snapped now shows, in camera pixels (distorted) and device um.
+
+        ``theta_rad`` of an OEM is its aperture's direction in the image (u, v axes);
+        debris and cells come as outline polygons in pixels.
+        """
+        self.world.advance_to(self._clock_s())
+        o = self.optics
+        cam = o.camera
+        axis = o.axis_um()
+        xy, theta = self.world.oem_xy_um, self.world.oem_theta_rad
+        centre_px = cam.device_to_pixel(xy, axis)
+        ahead = xy + 10.0 * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+        ahead_px = cam.device_to_pixel(ahead, axis)
+        oems = []
+        for k in np.flatnonzero(cam.in_frame(centre_px)):
+            d = ahead_px[k] - centre_px[k]
+            oems.append({"id": int(k), "x_px": round(float(centre_px[k, 0]), 3),
+                         "y_px": round(float(centre_px[k, 1]), 3),
+                         "theta_rad": round(float(np.arctan2(d[1], d[0])), 5),
+                         "x_um": round(float(xy[k, 0]), 3), "y_um": round(float(xy[k, 1]), 3)})
+        debris, cells = [], []
+        scene = self.camera.scene()
+        for k in range(len(scene.free_xy_um)):
+            r = float(scene.free_radius_um[k])
+            angle = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+            squash = 1.0 if scene.free_is_cell[k] else 0.65
+            c, s_ = np.cos(scene.free_theta_rad[k]), np.sin(scene.free_theta_rad[k])
+            local = np.stack([np.cos(angle) * r, np.sin(angle) * r * squash], axis=1)
+            outline = cam.device_to_pixel(local @ np.array([[c, s_], [-s_, c]]) + scene.free_xy_um[k], axis)
+            if not cam.in_frame(outline).any():
+                continue
+            row = {"outline_px": [[round(float(u), 2), round(float(v), 2)] for u, v in outline]}
+            (cells if scene.free_is_cell[k] else debris).append(row)
+        odometry = self.stage.get_position_um()
+        return {
+            "schema": "oemtwin.frame_truth/1",
+            "stage_um": [round(odometry[0], 3), round(odometry[1], 3)],
+            "optics": {
+                "pixel_size_um": cam.pixel_size_um, "camera_rotation_rad": cam.rotation_rad,
+                "camera_matrix": cam.camera_matrix.tolist(), "dist_coeffs": cam.dist_coeffs.tolist(),
+                "sensor_px": [cam.width_px, cam.height_px],
+                "stage_to_device": o.stage_to_device.tolist(),
+                "projector": {"resolution_px": list(o.projector.resolution_px),
+                              "field_um": list(o.projector.field_um),
+                              "rotation_rad": o.projector.rotation_rad,
+                              "offset_um": list(o.projector.offset_um), "k1": o.projector.k1},
+            },
+            "oems": oems,
+            "debris": debris,
+            "cells": cells,
+        }
 
     def truth(self) -> dict[str, object]:
         """Ground truth for the run record (scoring only; the control loop never reads it)."""

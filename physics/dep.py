@@ -6,7 +6,10 @@ device map (um).
 Every body is overdamped (inertia is negligible at this scale, III-H): at each
 fixed step its velocity is the sum of the forces on it over its drag, plus the
 local drift flow and a Brownian term, and pymunk resolves the contacts between
-OEMs, free debris, cells and the device's static structures. Drag is Stokes'
+OEMs, free debris, cells and the device's static structures. The velocity is
+imposed as the force that reaches it within one step (pymunk integrates
+positions before it solves contacts, so a velocity written directly would
+bypass the contact solver). Drag is Stokes'
 drag of a sphere of the body's radius times a near-wall factor (the bodies sit
 on the substrate), times each OEM's friction factor, times the drag factor of a
 contaminated patch where the OEM is on one.
@@ -187,8 +190,13 @@ class DepWorld:
             self._bodies.append(body)
         self._radius = radius
         self._n_oems = n
-        self._state_fields = batch.BodyFields.BODY_ID | batch.BodyFields.POSITION | batch.BodyFields.ANGLE
-        self._velocity_fields = batch.BodyFields.VELOCITY | batch.BodyFields.ANGULAR_VELOCITY
+        self._state_fields = (batch.BodyFields.BODY_ID | batch.BodyFields.POSITION
+                              | batch.BodyFields.ANGLE | batch.BodyFields.VELOCITY
+                              | batch.BodyFields.ANGULAR_VELOCITY)
+        self._force_fields = batch.BodyFields.FORCE | batch.BodyFields.TORQUE
+        self._moment = np.array([body.moment for body in self._bodies])
+        self._v = np.zeros((n + m, 2))
+        self._omega = np.zeros(n + m)
         self._read = batch.Buffer()
         self._write = batch.Buffer()
         self._order = self._native_order()
@@ -213,18 +221,24 @@ class DepWorld:
         rows = rows[self._order]
         a = layout[batch.BodyFields.ANGLE][0]
         p = layout[batch.BodyFields.POSITION][0]
+        v = layout[batch.BodyFields.VELOCITY][0]
+        w = layout[batch.BodyFields.ANGULAR_VELOCITY][0]
         self._theta = rows[:, a].copy()
         self._xy = rows[:, p:p + 2].copy()
+        self._v = rows[:, v:v + 2].copy()
+        self._omega = rows[:, w].copy()
 
     def _push_velocity(self, v_um_s: np.ndarray, omega_rad_s: np.ndarray) -> None:
-        layout = batch.get_body_layout(self._velocity_fields)
+        """Forces (unit mass) and torques that bring each body to this velocity in one step."""
+        dt = self.params.step_s
+        layout = batch.get_body_layout(self._force_fields)
         rows = np.zeros((self._n_native, layout.float_stride))
-        vo = layout[batch.BodyFields.VELOCITY][0]
-        wo = layout[batch.BodyFields.ANGULAR_VELOCITY][0]
-        rows[self._order, vo:vo + 2] = v_um_s
-        rows[self._order, wo] = omega_rad_s
+        fo = layout[batch.BodyFields.FORCE][0]
+        to = layout[batch.BodyFields.TORQUE][0]
+        rows[self._order, fo:fo + 2] = (v_um_s - self._v) / dt
+        rows[self._order, to] = self._moment * (omega_rad_s - self._omega) / dt
         self._write.set_float_buf(memoryview(np.ascontiguousarray(rows).ravel()))
-        batch.set_space_bodies(self.space, self._velocity_fields, self._write)
+        batch.set_space_bodies(self.space, self._force_fields, self._write)
 
     # ---------------------------------------------------------------- devices
     def show_patterns(self, xy_um: np.ndarray, theta_rad: np.ndarray, radius_um: float) -> None:

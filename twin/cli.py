@@ -2,9 +2,11 @@
 
     oemtwin run SCENARIO [--seed N] [--out DIR] [--realtime] [--time-limit-s T]
     oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR
+    oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
+    oemtwin dataset SCENARIO --frames N [--time T] [--first-seed S] --out DIR
 
 SCENARIO is a TOML file or the name of a built-in scenario (``paper-simulation``,
-``smoke``). Bad input exits with status 2 and one line on stderr.
+``paper-on-device``, ``smoke``). Bad input exits with status 2 and one line on stderr.
 """
 
 from __future__ import annotations
@@ -41,6 +43,17 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--repeats", type=int, required=True)
     sweep.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
     sweep.add_argument("--out", type=Path, required=True)
+    snap = sub.add_parser("snap", help="write the camera frame at simulated time T and its truth")
+    snap.add_argument("scenario")
+    snap.add_argument("--seed", type=int, default=0)
+    snap.add_argument("--time", type=float, default=0.0, help="simulated seconds (default 0)")
+    snap.add_argument("--out", type=Path, required=True)
+    data = sub.add_parser("dataset", help="export labelled synthetic frames (COCO annotations)")
+    data.add_argument("scenario")
+    data.add_argument("--frames", type=int, required=True)
+    data.add_argument("--time", type=float, default=0.0, help="simulated seconds into each run")
+    data.add_argument("--first-seed", type=int, default=0)
+    data.add_argument("--out", type=Path, required=True)
     return parser
 
 
@@ -67,20 +80,55 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out or Path("runs") / f"{scenario.name}-seed{args.seed}"
         if not args.quiet:
             print(f"oemtwin: running {scenario.name} seed {args.seed} -> {out}", file=sys.stderr)
-        record = run_scenario(scenario, args.seed, out, realtime=args.realtime,
-                              progress=not args.quiet, time_limit_s=args.time_limit_s)
+        try:
+            record = run_scenario(scenario, args.seed, out, realtime=args.realtime,
+                                  progress=not args.quiet, time_limit_s=args.time_limit_s)
+        except ScenarioError as exc:
+            print(f"oemtwin: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
         timing = record.pop("_timing")
         print(json.dumps(record["metrics"], indent=2, sort_keys=True))
         if not args.quiet:
             print(f"oemtwin: {timing['sim_time_s']:.1f} simulated s in {timing['run_wall_s']:.1f} "
                   f"wall s ({timing['sim_s_per_wall_s']}x real time)", file=sys.stderr)
         return 0
+    if args.command in ("snap", "dataset"):
+        if args.time < 0:
+            print(f"oemtwin: --time must not be negative (got {args.time})", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        from twin import snapshot
+
+        try:
+            if args.command == "snap":
+                if args.seed < 0:
+                    print(f"oemtwin: --seed must not be negative (got {args.seed})", file=sys.stderr)
+                    return EXIT_BAD_INPUT
+                truth = snapshot.snap(scenario, args.seed, args.time, args.out)
+                print(f"oemtwin: {args.out}/frame.tif at t={truth['t_s']} s, "
+                      f"{len(truth['oems'])} OEMs in view", file=sys.stderr)
+            else:
+                _positive("--frames", args.frames)
+                if args.first_seed < 0:
+                    print(f"oemtwin: --first-seed must not be negative (got {args.first_seed})",
+                          file=sys.stderr)
+                    return EXIT_BAD_INPUT
+                counts = snapshot.dataset(scenario, args.frames, args.out, args.time, args.first_seed)
+                print(f"oemtwin: {counts['images']} frames, {counts['annotations']} annotations "
+                      f"-> {args.out}", file=sys.stderr)
+        except ScenarioError as exc:
+            print(f"oemtwin: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        return 0
     if args.command == "sweep":
         _positive("--repeats", args.repeats)
         _positive("--jobs", args.jobs)
         from twin.sweep import run_sweep
 
-        table = run_sweep(scenario, args.scenario, args.repeats, args.out, jobs=args.jobs)
+        try:
+            table = run_sweep(scenario, args.scenario, args.repeats, args.out, jobs=args.jobs)
+        except ScenarioError as exc:
+            print(f"oemtwin: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
         print(table, end="")
         return 0
     return EXIT_BAD_INPUT

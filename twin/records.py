@@ -21,7 +21,7 @@ def dumps_json(data: Any) -> str:
     return json.dumps(data, indent=2, sort_keys=True, ensure_ascii=False) + "\n"
 
 
-def write_record(out_dir: Path, files: dict[str, str]) -> None:
+def write_record(out_dir: Path, files: dict[str, str | bytes]) -> None:
     """Write every file into a temporary sibling directory, then swap it into place.
 
     Either the whole record appears or nothing changes.
@@ -30,8 +30,11 @@ def write_record(out_dir: Path, files: dict[str, str]) -> None:
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
-        for name, text in files.items():
-            (staging / name).write_text(text, encoding="utf-8")
+        for name, content in files.items():
+            if isinstance(content, bytes):
+                (staging / name).write_bytes(content)
+            else:
+                (staging / name).write_text(content, encoding="utf-8")
         if out_dir.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old.", dir=out_dir.parent))
             os.replace(out_dir, old / "record")

@@ -30,6 +30,28 @@ def _versions() -> dict[str, str]:
     return found
 
 
+def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bool = False
+             ) -> tuple[Scheduler, SimulatedRig, Controller, dict[int, dict[str, Any]]]:
+    """The scheduler, the simulated rig and the control loop of one run, wired together.
+
+    The returned dict fills with the rig's truth about each OEM at the moment the
+    loop declares it failed (for scoring the loop's decision).
+    """
+    scheduler = Scheduler(tick_hz=scenario.engine.tick_hz, realtime=realtime)
+    rig = SimulatedRig(scenario, seed, clock_s=scheduler.now_s)
+    devices = Devices(rig.stage, rig.projector, rig.field, rig.pose_sensor)
+    failure_truth: dict[int, dict[str, Any]] = {}
+
+    def score_failure(row: dict[str, Any]) -> None:
+        if row["event"] == "failure":
+            failure_truth[row["oem"]] = rig.oem_truth(row["oem"])
+
+    controller = Controller(scenario, seed, devices, scheduler, progress=progress,
+                            event_listeners=[score_failure])
+    controller.attach()
+    return scheduler, rig, controller, failure_truth
+
+
 def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
                  realtime: bool = False, progress: bool = False,
                  time_limit_s: float | None = None) -> dict[str, Any]:
@@ -38,20 +60,8 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     The result is a function of (scenario, seed) only: no wall time enters it.
     """
     wall_start = time.perf_counter()
-    scheduler = Scheduler(tick_hz=scenario.engine.tick_hz, realtime=realtime)
-    rig = SimulatedRig(scenario, seed, clock_s=scheduler.now_s)
-    devices = Devices(rig.stage, rig.projector, rig.field, rig.pose_sensor)
-    failure_truth: dict[int, dict[str, Any]] = {}
-
-    def score_failure(row: dict[str, Any]) -> None:
-        # Composition layer: the rig's truth at the moment the loop decides a failure.
-        if row["event"] == "failure":
-            failure_truth[row["oem"]] = rig.oem_truth(row["oem"])
-
-    controller = Controller(scenario, seed, devices, scheduler, progress=progress,
-                            event_listeners=[score_failure])
+    scheduler, rig, controller, failure_truth = assemble(scenario, seed, realtime, progress)
     setup_wall_s = time.perf_counter() - wall_start
-    controller.attach()
     limit_s = scenario.time_limit_s if time_limit_s is None else time_limit_s
     run_wall_start = time.perf_counter()
     end_s = scheduler.run(limit_s)

@@ -40,7 +40,12 @@ def run_sweep(scenario: Scenario, label: str, repeats: int, out_dir: Path,
                    for seed in range(repeats)}
         for done, future in enumerate(as_completed(futures), start=1):
             seed = futures[future]
-            record = future.result()
+            try:
+                record = future.result()
+            except BaseException:
+                for pending in futures:
+                    pending.cancel()
+                raise
             metrics[seed] = record["metrics"]
             elapsed = time.perf_counter() - started
             eta = elapsed / done * (repeats - done)

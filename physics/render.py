@@ -1,0 +1,259 @@
+"""Synthetic brightfield frames of the device, as an sCMOS camera behind the rig's optics sees it.
+
+Brightness works on an 8-bit radiance scale where 255 saturates the sensor:
+the background sits at ``background_level`` of full scale, etched structures
+and debris absorb, OEMs are SU-8 cogwheels (a translucent body with dark rims
+around the teeth, the circular chamber and the aperture, Fig. 2a), cells are
+dark rings with a bright centre, and substrate scratches scatter light that
+overexposes nearby pixels. Virtual objects (targets, virtual obstacles) are
+not drawn.
+
+Speed: the device background at a stage position (texture sampled through
+the undistortion grid, PSF blur, vignetting) is cached until the stage moves;
+a frame copies it, draws the moving bodies directly in distorted pixel
+coordinates, blurs only their neighbourhoods, and adds noise from a
+pre-generated bank of shot-plus-read noise frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from physics.device_map import DeviceMap
+from physics.optics import CameraModel
+
+_SUBPIXEL_BITS = 4
+_SUBPIXEL = 1 << _SUBPIXEL_BITS
+
+
+@dataclass(frozen=True)
+class CogwheelGeometry:
+    """An OEM's outline (um): teeth on the outer rim, a circular chamber and an aperture slot."""
+
+    outer_diameter_um: float
+    teeth: int
+    tooth_depth_um: float
+    chamber_diameter_um: float
+    aperture_width_um: float
+
+    def outer_outline_um(self, samples_per_tooth: int = 8) -> np.ndarray:
+        """Outer rim (k, 2) around (0, 0), teeth as a square wave of half duty."""
+        r_out = self.outer_diameter_um / 2
+        if self.teeth == 0 or self.tooth_depth_um == 0:
+            angle = np.linspace(0, 2 * np.pi, 96, endpoint=False)
+            return np.stack([np.cos(angle), np.sin(angle)], axis=1) * r_out
+        n = self.teeth * samples_per_tooth
+        angle = np.linspace(0, 2 * np.pi, n, endpoint=False) + np.pi / (2 * self.teeth)
+        phase = (angle * self.teeth / (2 * np.pi)) % 1.0
+        radius = np.where(phase < 0.5, r_out, r_out - self.tooth_depth_um)
+        return np.stack([np.cos(angle) * radius, np.sin(angle) * radius], axis=1)
+
+    def chamber_outline_um(self) -> np.ndarray:
+        angle = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+        return np.stack([np.cos(angle), np.sin(angle)], axis=1) * self.chamber_diameter_um / 2
+
+    def aperture_outline_um(self) -> np.ndarray:
+        """The slot from the chamber's centre out through the rim along +x."""
+        half = self.aperture_width_um / 2
+        reach = self.outer_diameter_um / 2 + 2.0
+        return np.array([[0.0, -half], [reach, -half], [reach, half], [0.0, half]])
+
+
+@dataclass(frozen=True)
+class Brightness:
+    """Radiance levels on the 8-bit scale (255 saturates)."""
+
+    background: int = 140
+    structure: int = 95
+    structure_edge: int = 45
+    outside_device: int = 35
+    oem_body: int = 112
+    oem_rim: int = 40
+    debris: int = 55
+    cell_ring: int = 70
+    cell_centre: int = 175
+    scratch: int = 255
+
+
+@dataclass
+class Scene:
+    """What moves in a frame (device frame)."""
+
+    oem_xy_um: np.ndarray
+    oem_theta_rad: np.ndarray
+    free_xy_um: np.ndarray
+    free_theta_rad: np.ndarray
+    free_radius_um: np.ndarray
+    free_is_cell: np.ndarray
+
+
+def _device_texture(device: DeviceMap, scratches: int, rng: np.random.Generator,
+                    levels: Brightness) -> np.ndarray:
+    """The device at map resolution: structures with dark edges, bright scratches."""
+    obstacles = device.obstacles.astype(np.uint8)
+    texture = np.where(obstacles > 0, levels.structure, levels.background).astype(np.uint8)
+    edge = cv2.morphologyEx(obstacles, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+    texture[edge] = levels.structure_edge
+    rows, cols = obstacles.shape
+    glare = np.zeros_like(texture)
+    for _ in range(scratches):
+        x0, y0 = rng.uniform(0, cols), rng.uniform(0, rows)
+        angle = rng.uniform(0, np.pi)
+        length = rng.uniform(0.05, 0.2) * max(rows, cols)
+        x1, y1 = x0 + np.cos(angle) * length, y0 + np.sin(angle) * length
+        cv2.line(glare, (int(x0), int(y0)), (int(x1), int(y1)), levels.scratch, 1, cv2.LINE_AA)
+    if scratches:
+        # Scattered light spreads a few map pixels around the scratch and saturates there.
+        halo = cv2.GaussianBlur(glare, (0, 0), 2.0)
+        glare = np.maximum(glare, np.clip(halo.astype(np.int16) * 3, 0, 255).astype(np.uint8))
+        texture = np.maximum(texture, glare)
+    return texture
+
+
+class BrightfieldRenderer:
+    """Renders uint16 frames of ``camera.width_px`` x ``camera.height_px``."""
+
+    def __init__(self, device: DeviceMap, camera: CameraModel, oem: CogwheelGeometry,
+                 rng: np.random.Generator, *, vignetting: float, psf_sigma_px: float,
+                 bit_depth: int, full_well_e: float, read_noise_e: float,
+                 background_level: float, scratches: int, noise_frames: int = 4) -> None:
+        self.device = device
+        self.camera = camera
+        self.oem = oem
+        self.psf_sigma_px = psf_sigma_px
+        self.bit_depth = bit_depth
+        self.levels = Brightness(background=int(round(255 * background_level)))
+        self._rng = rng
+        self._texture = _device_texture(device, scratches, rng, self.levels)
+        self._grid = camera.undistortion_grid_px()
+        h, w = camera.height_px, camera.width_px
+        cx, cy = camera.principal_px
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        r2 = ((xx - cx) ** 2 + (yy - cy) ** 2) / (cx**2 + cy**2)
+        self._gain = np.clip(255.0 * (1.0 - vignetting * r2), 0, 255).astype(np.uint8)
+        self._adu_per_level = (2**bit_depth - 1) / 255.0
+        # Shot noise at the background level plus read noise, in ADU, one bank for the run.
+        electrons = background_level * full_well_e
+        sigma_adu = np.sqrt(electrons + read_noise_e**2) * (2**bit_depth - 1) / full_well_e
+        self._noise = [np.clip(rng.normal(0.0, sigma_adu, (h, w)), -32768, 32767).astype(np.int16)
+                       for _ in range(noise_frames)]
+        self._cached_axis: tuple[float, float] | None = None
+        self._background: np.ndarray | None = None
+        self._body_um = oem.outer_outline_um()
+        self._chamber_um = oem.chamber_outline_um()
+        self._aperture_um = oem.aperture_outline_um()
+
+    # ---------------------------------------------------------------- background
+    def _undistorted_to_texture(self, axis_um: np.ndarray) -> np.ndarray:
+        """2 x 3 affine from undistorted pixels to texture pixels (cv2.remap convention)."""
+        c = self.camera
+        res = self.device.resolution_um
+        cos, sin = np.cos(c.rotation_rad), np.sin(c.rotation_rad)
+        linear = np.array([[cos, -sin], [sin, cos]]) * c.pixel_size_um / res
+        offset = np.asarray(axis_um, float) / res - 0.5 - linear @ np.asarray(c.principal_px)
+        return np.hstack([linear, offset[:, None]]).astype(np.float64)
+
+    def background(self, axis_um: np.ndarray) -> np.ndarray:
+        """The static device as seen with the optical axis at ``axis_um`` (uint8, before noise)."""
+        key = (float(axis_um[0]), float(axis_um[1]))
+        if self._cached_axis != key or self._background is None:
+            affine = self._undistorted_to_texture(np.asarray(axis_um, float))
+            where = cv2.transform(self._grid, affine)
+            frame = cv2.remap(self._texture, where, None, cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=self.levels.outside_device)
+            if self.psf_sigma_px > 0:
+                frame = cv2.GaussianBlur(frame, (0, 0), self.psf_sigma_px)
+            self._background = frame
+            self._cached_axis = key
+        return self._background
+
+    # ---------------------------------------------------------------- bodies
+    def _to_pixels(self, outline_um: np.ndarray, xy_um: np.ndarray, theta_rad: float,
+                   axis_um: np.ndarray) -> np.ndarray:
+        c, s = np.cos(theta_rad), np.sin(theta_rad)
+        device = outline_um @ np.array([[c, s], [-s, c]]) + xy_um
+        return self.camera.device_to_pixel(device, axis_um)
+
+    def _draw_oem(self, frame: np.ndarray, xy_um: np.ndarray, theta_rad: float,
+                  axis_um: np.ndarray, dirty: list[tuple[int, int, int, int]]) -> None:
+        outer = self._to_pixels(self._body_um, xy_um, theta_rad, axis_um)
+        x0, y0 = np.floor(outer.min(axis=0)).astype(int) - 4
+        x1, y1 = np.ceil(outer.max(axis=0)).astype(int) + 5
+        h, w = frame.shape
+        if x1 <= 0 or y1 <= 0 or x0 >= w or y0 >= h:
+            return
+        origin = np.array([x0, y0], float)
+        mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+
+        def poly(points: np.ndarray, value: int) -> None:
+            fixed = np.round((points - origin) * _SUBPIXEL).astype(np.int32)
+            cv2.fillPoly(mask, [fixed], value, cv2.LINE_8, _SUBPIXEL_BITS)
+
+        poly(outer, 255)
+        poly(self._to_pixels(self._chamber_um, xy_um, theta_rad, axis_um), 0)
+        poly(self._to_pixels(self._aperture_um, xy_um, theta_rad, axis_um), 0)
+        rim = mask - cv2.erode(mask, np.ones((3, 3), np.uint8), iterations=2)
+        bx0, by0, bx1, by1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+        view = frame[by0:by1, bx0:bx1]
+        m = mask[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0] > 0
+        r = rim[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0] > 0
+        view[m] = self.levels.oem_body
+        view[r] = self.levels.oem_rim
+        dirty.append((bx0, by0, bx1, by1))
+
+    def _draw_free(self, frame: np.ndarray, xy_um: np.ndarray, theta_rad: float, radius_um: float,
+                   is_cell: bool, axis_um: np.ndarray, dirty: list[tuple[int, int, int, int]]) -> None:
+        centre = self.camera.device_to_pixel(xy_um[None, :], axis_um)[0]
+        radius_px = radius_um / self.camera.pixel_size_um
+        h, w = frame.shape
+        if not (-radius_px <= centre[0] <= w + radius_px and -radius_px <= centre[1] <= h + radius_px):
+            return
+        c = tuple(int(v) for v in np.round(centre * _SUBPIXEL))
+        if is_cell:
+            cv2.circle(frame, c, int(radius_px * _SUBPIXEL), self.levels.cell_centre, -1, cv2.LINE_AA,
+                       _SUBPIXEL_BITS)
+            cv2.circle(frame, c, int(radius_px * _SUBPIXEL), self.levels.cell_ring,
+                       max(1, int(radius_px / 4)), cv2.LINE_AA, _SUBPIXEL_BITS)
+        else:
+            axes = (int(radius_px * _SUBPIXEL), int(radius_px * 0.65 * _SUBPIXEL))
+            cv2.ellipse(frame, c, axes, float(np.degrees(theta_rad - self.camera.rotation_rad)), 0, 360,
+                        self.levels.debris, -1, cv2.LINE_AA, _SUBPIXEL_BITS)
+        pad = int(radius_px) + 4
+        x, y = int(centre[0]), int(centre[1])
+        dirty.append((max(x - pad, 0), max(y - pad, 0), min(x + pad + 1, w), min(y + pad + 1, h)))
+
+    # ---------------------------------------------------------------- frames
+    def render_levels(self, axis_um: np.ndarray, scene: Scene) -> np.ndarray:
+        """The noiseless uint8 frame before vignetting (radiance levels, 255 saturates)."""
+        frame = self.background(axis_um).copy()
+        dirty: list[tuple[int, int, int, int]] = []
+        for xy, theta in zip(scene.oem_xy_um, scene.oem_theta_rad):
+            self._draw_oem(frame, xy, float(theta), axis_um, dirty)
+        for xy, theta, radius, cell in zip(scene.free_xy_um, scene.free_theta_rad,
+                                           scene.free_radius_um, scene.free_is_cell):
+            self._draw_free(frame, xy, float(theta), float(radius), bool(cell), axis_um, dirty)
+        if self.psf_sigma_px > 0:
+            pad = int(np.ceil(3 * self.psf_sigma_px))
+            h, w = frame.shape
+            for x0, y0, x1, y1 in dirty:
+                x0, y0, x1, y1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
+                if x1 > x0 and y1 > y0:
+                    frame[y0:y1, x0:x1] = cv2.GaussianBlur(frame[y0:y1, x0:x1], (0, 0),
+                                                           self.psf_sigma_px)
+        return frame
+
+    def render(self, axis_um: np.ndarray, scene: Scene, exposure_gain: float = 1.0) -> np.ndarray:
+        """A uint16 frame: exposure, vignetting, noise, bit depth and saturation applied."""
+        frame = cv2.multiply(self.render_levels(axis_um, scene), self._gain,
+                             scale=exposure_gain / 255.0)
+        adu = cv2.multiply(frame, self._adu_per_level, dtype=cv2.CV_16U)
+        noise = self._noise[int(self._rng.integers(len(self._noise)))]
+        saturated = frame >= 255
+        out = cv2.add(adu, noise, dtype=cv2.CV_16U)
+        out[saturated] = 2**self.bit_depth - 1  # a saturated pixel reads full scale, noise or not
+        if self.bit_depth < 16:
+            np.minimum(out, 2**self.bit_depth - 1, out=out)
+        return out
