@@ -123,6 +123,13 @@ class SimProjector(Projector):
         return self._optics.projector.resolution_px
 
     def show_patterns_px(self, uv_px: np.ndarray, theta_rad: np.ndarray, radius_px: float) -> None:
+        uv_px = np.asarray(uv_px, float)
+        theta_rad = np.asarray(theta_rad, float)
+        if uv_px.ndim != 2 or uv_px.shape[1] != 2 or theta_rad.shape != (len(uv_px),):
+            raise ValueError(f"patterns need uv (n, 2) and theta (n,), got {uv_px.shape} and "
+                             f"{theta_rad.shape}")
+        if not radius_px >= 0:
+            raise ValueError(f"pattern radius must not be negative (got {radius_px} px)")
         self._world.advance_to(self._clock_s())
         o = self._optics
         xy = o.projector.dmd_to_device_um(uv_px, o.axis_um(), o.camera.rotation_rad)

@@ -178,9 +178,12 @@ class DepWorld:
         xy = np.vstack([self.oem_xy_um, self.free.xy_um])
         theta = np.concatenate([self.oem_theta_rad, np.zeros(m)])
         self._bodies = []
+        # Mass and moment only shape the contact solver (motion is overdamped): in
+        # proportion to area, so that an OEM shoves a cell aside rather than the reverse.
+        self._mass = (radius / 100.0) ** 2
         for k in range(n + m):
-            # Mass and moment only shape the contact solver; motion is overdamped.
-            body = pymunk.Body(1.0, pymunk.moment_for_circle(1.0, 0, float(radius[k])))
+            mass = float(self._mass[k])
+            body = pymunk.Body(mass, pymunk.moment_for_circle(mass, 0, float(radius[k])))
             body.position = float(xy[k, 0]), float(xy[k, 1])
             body.angle = float(theta[k])
             shape = pymunk.Circle(body, float(radius[k]))
@@ -229,13 +232,13 @@ class DepWorld:
         self._omega = rows[:, w].copy()
 
     def _push_velocity(self, v_um_s: np.ndarray, omega_rad_s: np.ndarray) -> None:
-        """Forces (unit mass) and torques that bring each body to this velocity in one step."""
+        """Forces and torques that bring each body to this velocity within one step."""
         dt = self.params.step_s
         layout = batch.get_body_layout(self._force_fields)
         rows = np.zeros((self._n_native, layout.float_stride))
         fo = layout[batch.BodyFields.FORCE][0]
         to = layout[batch.BodyFields.TORQUE][0]
-        rows[self._order, fo:fo + 2] = (v_um_s - self._v) / dt
+        rows[self._order, fo:fo + 2] = self._mass[:, None] * (v_um_s - self._v) / dt
         rows[self._order, to] = self._moment * (omega_rad_s - self._omega) / dt
         self._write.set_float_buf(memoryview(np.ascontiguousarray(rows).ravel()))
         batch.set_space_bodies(self.space, self._force_fields, self._write)
@@ -314,9 +317,11 @@ class DepWorld:
     def free_theta_rad(self) -> np.ndarray:
         return self._theta[self._n_oems:].copy()
 
-    def overlaps_um(self) -> float:
-        """The deepest overlap (um) between any two bodies now; 0 when none touch."""
+    def overlaps_um(self, oems_only: bool = False) -> float:
+        """The deepest overlap (um) between any two bodies (or OEMs) now; 0 when none touch."""
         xy, r = self._xy, self._radius
+        if oems_only:
+            xy, r = xy[: self._n_oems], r[: self._n_oems]
         if len(xy) < 2:
             return 0.0
         d = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2)

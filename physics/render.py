@@ -27,6 +27,7 @@ from physics.optics import CameraModel
 
 _SUBPIXEL_BITS = 4
 _SUBPIXEL = 1 << _SUBPIXEL_BITS
+_GLARE_LEVEL = 250  # radiance levels at or above this are scattered glare
 
 
 @dataclass(frozen=True)
@@ -104,11 +105,11 @@ def _device_texture(device: DeviceMap, scratches: int, rng: np.random.Generator,
         angle = rng.uniform(0, np.pi)
         length = rng.uniform(0.05, 0.2) * max(rows, cols)
         x1, y1 = x0 + np.cos(angle) * length, y0 + np.sin(angle) * length
-        cv2.line(glare, (int(x0), int(y0)), (int(x1), int(y1)), levels.scratch, 1, cv2.LINE_AA)
+        cv2.line(glare, (int(x0), int(y0)), (int(x1), int(y1)), levels.scratch, 2, cv2.LINE_AA)
     if scratches:
         # Scattered light spreads a few map pixels around the scratch and saturates there.
         halo = cv2.GaussianBlur(glare, (0, 0), 2.0)
-        glare = np.maximum(glare, np.clip(halo.astype(np.int16) * 3, 0, 255).astype(np.uint8))
+        glare = np.maximum(glare, np.clip(halo.astype(np.int16) * 6, 0, 255).astype(np.uint8))
         texture = np.maximum(texture, glare)
     return texture
 
@@ -141,27 +142,29 @@ class BrightfieldRenderer:
         self._noise = [np.clip(rng.normal(0.0, sigma_adu, (h, w)), -32768, 32767).astype(np.int16)
                        for _ in range(noise_frames)]
         self._cached_axis: tuple[float, float] | None = None
+        self._linear_grid: np.ndarray | None = None
         self._background: np.ndarray | None = None
         self._body_um = oem.outer_outline_um()
         self._chamber_um = oem.chamber_outline_um()
         self._aperture_um = oem.aperture_outline_um()
 
     # ---------------------------------------------------------------- background
-    def _undistorted_to_texture(self, axis_um: np.ndarray) -> np.ndarray:
-        """2 x 3 affine from undistorted pixels to texture pixels (cv2.remap convention)."""
+    def _texture_linear(self) -> np.ndarray:
+        """The linear part of undistorted pixels -> texture pixels (the stage adds an offset)."""
         c = self.camera
-        res = self.device.resolution_um
         cos, sin = np.cos(c.rotation_rad), np.sin(c.rotation_rad)
-        linear = np.array([[cos, -sin], [sin, cos]]) * c.pixel_size_um / res
-        offset = np.asarray(axis_um, float) / res - 0.5 - linear @ np.asarray(c.principal_px)
-        return np.hstack([linear, offset[:, None]]).astype(np.float64)
+        return np.array([[cos, -sin], [sin, cos]]) * c.pixel_size_um / self.device.resolution_um
 
     def background(self, axis_um: np.ndarray) -> np.ndarray:
         """The static device as seen with the optical axis at ``axis_um`` (uint8, before noise)."""
         key = (float(axis_um[0]), float(axis_um[1]))
         if self._cached_axis != key or self._background is None:
-            affine = self._undistorted_to_texture(np.asarray(axis_um, float))
-            where = cv2.transform(self._grid, affine)
+            linear = self._texture_linear()
+            if self._linear_grid is None:  # once: the grid through the fixed linear part
+                self._linear_grid = cv2.transform(self._grid, np.hstack([linear, np.zeros((2, 1))]))
+            offset = (np.asarray(axis_um, float) / self.device.resolution_um - 0.5
+                      - linear @ np.asarray(self.camera.principal_px))
+            where = cv2.add(self._linear_grid, (float(offset[0]), float(offset[1]), 0.0, 0.0))
             frame = cv2.remap(self._texture, where, None, cv2.INTER_LINEAR,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=self.levels.outside_device)
             if self.psf_sigma_px > 0:
@@ -247,11 +250,12 @@ class BrightfieldRenderer:
 
     def render(self, axis_um: np.ndarray, scene: Scene, exposure_gain: float = 1.0) -> np.ndarray:
         """A uint16 frame: exposure, vignetting, noise, bit depth and saturation applied."""
-        frame = cv2.multiply(self.render_levels(axis_um, scene), self._gain,
-                             scale=exposure_gain / 255.0)
+        levels = self.render_levels(axis_um, scene)
+        frame = cv2.multiply(levels, self._gain, scale=exposure_gain / 255.0)
         adu = cv2.multiply(frame, self._adu_per_level, dtype=cv2.CV_16U)
         noise = self._noise[int(self._rng.integers(len(self._noise)))]
-        saturated = frame >= 255
+        # Glare is far brighter than the illumination: it saturates wherever the lens puts it.
+        saturated = (frame >= 255) | (levels >= _GLARE_LEVEL)
         out = cv2.add(adu, noise, dtype=cv2.CV_16U)
         out[saturated] = 2**self.bit_depth - 1  # a saturated pixel reads full scale, noise or not
         if self.bit_depth < 16:

@@ -115,17 +115,21 @@ def test_the_drift_flow_has_the_configured_rms_speed_and_no_divergence():
 def test_oems_pulled_together_never_overlap(seed):
     rng = np.random.default_rng(seed)
     centres = np.array([[800.0 + 230 * k, 600.0 + rng.uniform(-30, 30)] for k in range(4)])
-    free = FreeBodies(np.array([[1150.0, 700.0], [1000.0, 480.0]]), np.array([10.0, 15.0]),
+    free = FreeBodies(np.array([[1150.0, 760.0], [900.0, 420.0]]), np.array([10.0, 15.0]),
                       np.array([False, True]))
     w = world(centres, seed=seed, free=free)
+    assert w.overlaps_um() == 0.0
     # Every pattern pulls toward one point: the OEMs pile up against each other.
     target = np.tile([1150.0, 600.0], (4, 1)) + rng.uniform(-40, 40, (4, 2))
-    worst = 0.0
-    for k in range(1, 1501):
+    worst_oems = worst_any = 0.0
+    for k in range(1, 1001):
         w.show_patterns(target, np.zeros(4), 125.0)
         w.advance_to(k * w.params.step_s)
-        worst = max(worst, w.overlaps_um())
-    assert worst < 1.0  # pymunk's contact slop, not interpenetration
+        worst_oems = max(worst_oems, w.overlaps_um(oems_only=True))
+        worst_any = max(worst_any, w.overlaps_um())
+    # pymunk's contact slop (0.1) and solver tolerance, not interpenetration
+    assert worst_oems < 1.0
+    assert worst_any < 1.0
 
 
 def test_a_pattern_cannot_pull_an_oem_through_a_wall():

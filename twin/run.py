@@ -89,7 +89,7 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
             "timing.json": dumps_json(timing),
         })
     # Drop OMPL-backed and numba-backed objects before the interpreter exits.
-    del controller, rig, devices, scheduler
+    del controller, rig, scheduler
     gc.collect()
     record["_timing"] = timing
     return record

@@ -1,0 +1,131 @@
+"""The synthetic camera against its own truth, checked by an independent simple detector."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from hardware.simulated import SimulatedRig
+from scenarios import load_scenario
+
+
+def simple_oem_detector(image: np.ndarray, radius_px: float) -> np.ndarray:
+    """Threshold-and-contours OEM finder, independent of oemtwin's code: (k, 2) centres (px).
+
+    Flat-field the denoised frame by a median background (a window about five
+    OEM diameters wide at 1/4 scale, so bodies hardly move it), keep pixels
+    clearly darker than the background, close small gaps, and take the
+    enclosing circle of every contour the size of an OEM.
+    """
+    frame = cv2.GaussianBlur(image.astype(np.float32), (0, 0), 2.0)
+    small = cv2.resize((image >> 8).astype(np.uint8), None, fx=0.25, fy=0.25,
+                       interpolation=cv2.INTER_AREA)
+    window = int(radius_px * 10 / 4) | 1
+    background = cv2.medianBlur(small, min(window, 255)).astype(np.float32) * 256.0
+    background = cv2.resize(background, (image.shape[1], image.shape[0]),
+                            interpolation=cv2.INTER_LINEAR)
+    ratio = frame / np.maximum(background, 1.0)
+    dark = cv2.morphologyEx((ratio < 0.92).astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    contours, _ = cv2.findContours(dark, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    centres = []
+    for contour in contours:
+        (x, y), r = cv2.minEnclosingCircle(contour)
+        if 0.85 * radius_px < r < 1.15 * radius_px:
+            centres.append((x, y))
+    return np.array(centres).reshape(-1, 2)
+
+
+def match(found: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Distance from each true centre to the nearest found centre."""
+    if len(found) == 0:
+        return np.full(len(truth), np.inf)
+    return np.linalg.norm(truth[:, None, :] - found[None, :, :], axis=2).min(axis=1)
+
+
+@pytest.mark.parametrize("seed", [11, 23, 37])
+def test_every_oem_of_a_rendered_frame_is_found_within_2_px(seed):
+    # Without scratches: an OEM crossed by glare is meant to be hard to see (issue 4).
+    base = load_scenario("paper-on-device")
+    scenario = base.model_copy(update={"optics": base.optics.model_copy(update={"scratches": 0})})
+    rig = SimulatedRig(scenario, seed, clock_s=lambda: 0.0)
+    image = rig.camera.snap().image
+    truth = rig.frame_truth()
+    assert len(truth["oems"]) == scenario.oems.count  # the camera sees the whole small device
+    centres = np.array([[o["x_px"], o["y_px"]] for o in truth["oems"]])
+    radius_px = scenario.oems.outer_diameter_um / 2 / scenario.optics.pixel_size_um
+    errors = match(simple_oem_detector(image, radius_px), centres)
+    assert errors.max() <= 2.0, errors
+
+
+def _grid_rig(distortion_k1: float) -> tuple[SimulatedRig, np.ndarray]:
+    """A clean device with OEMs on a grid that spans the camera field, corners included."""
+    base = load_scenario("paper-on-device")
+    scenario = base.model_copy(update={
+        "physics": "kinematic",
+        "map": base.map.model_copy(update={"width_mm": 6.0, "height_mm": 6.0, "static_blobs": 0}),
+        "optics": base.optics.model_copy(update={"distortion_k1": distortion_k1, "scratches": 0,
+                                                 "camera_rotation_rad": 0.05}),
+        "areas": base.areas.model_copy(update={
+            "dropoff": base.areas.dropoff.model_copy(update={"center_mm": (0.5, 0.5)}),
+            "parking": base.areas.parking.model_copy(update={"center_mm": (5.0, 5.5)})}),
+    })
+    clock = [0.0]
+    rig = SimulatedRig(scenario, 0, clock_s=lambda: clock[0])
+    rig.stage.set_position_um(3000.0, 3000.0)  # the field well inside the clean device
+    clock[0] = 60.0
+    axis = rig.optics.axis_um()
+    offsets = np.linspace(-1350, 1350, 4)
+    grid = np.array([[axis[0] + dx, axis[1] + dy] for dy in offsets for dx in offsets])
+    rig.world.oem_xy_um = grid
+    rig.world.oem_theta_rad = np.linspace(-3, 3, len(grid))
+    return rig, grid
+
+
+def test_distorted_geometry_matches_the_camera_model():
+    rig, grid = _grid_rig(distortion_k1=-0.04)
+    image = rig.camera.snap().image
+    camera, axis = rig.optics.camera, rig.optics.axis_um()
+    distorted = camera.device_to_pixel(grid, axis)
+    undistorted = camera.device_to_undistorted_px(grid, axis)
+    radius_px = 100.0 / camera.pixel_size_um
+    found = simple_oem_detector(image, radius_px)
+    assert match(found, distorted).max() <= 2.0
+    # The test can tell: at the field's corners the undistorted model is off by several px.
+    assert match(found, undistorted).max() > 8.0
+
+
+def test_the_aperture_direction_in_truth_points_at_the_slot():
+    rig, grid = _grid_rig(distortion_k1=0.0)
+    image = rig.camera.snap().image.astype(np.float32)
+    truth = rig.frame_truth()
+    for oem in truth["oems"]:
+        # Along the aperture the ring is open (background); opposite it, the body is dark.
+        c = np.array([oem["x_px"], oem["y_px"]])
+        u = np.array([np.cos(oem["theta_rad"]), np.sin(oem["theta_rad"])])
+        probe = 85.0 / rig.optics.camera.pixel_size_um  # between chamber and rim
+        open_side = image[int(round((c + probe * u)[1])), int(round((c + probe * u)[0]))]
+        body_side = image[int(round((c - probe * u)[1])), int(round((c - probe * u)[0]))]
+        assert open_side > body_side * 1.1
+
+
+def test_frames_are_16_bit_saturate_at_scratches_and_vary_with_exposure():
+    scenario = load_scenario("paper-on-device")
+    rig = SimulatedRig(scenario, 3, clock_s=lambda: 0.0)
+    camera = rig.camera
+    frame = camera.snap()
+    assert frame.image.dtype == np.uint16 and frame.image.shape == camera.get_shape_px()
+    assert frame.image.max() == 2**16 - 1  # the scratches overexpose the sensor
+    median = float(np.median(frame.image))
+    camera.set_exposure_ms(frame.exposure_ms / 2)
+    darker = float(np.median(camera.snap().image))
+    assert 0.4 < darker / median < 0.6
+    with pytest.raises(ValueError, match="exposure"):
+        camera.set_exposure_ms(0)
+
+
+def test_the_same_seed_renders_the_same_bytes():
+    scenario = load_scenario("paper-on-device")
+    a = SimulatedRig(scenario, 5, clock_s=lambda: 0.0).camera.snap().image
+    b = SimulatedRig(scenario, 5, clock_s=lambda: 0.0).camera.snap().image
+    assert a.tobytes() == b.tobytes()
