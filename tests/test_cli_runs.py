@@ -42,3 +42,45 @@ def test_realtime_run_reports_module_rates_and_lags(tmp_path):
     kinematics = timing["modules"]["kinematics"]
     assert kinematics["calls"] > 100 and kinematics["achieved_rate_hz"] > 0
     assert "mean_lag_s" in kinematics and "max_lag_s" in kinematics
+
+
+def test_snap_writes_a_16_bit_frame_and_its_truth(tmp_path):
+    import cv2
+
+    out = tmp_path / "snap"
+    result = oemtwin("snap", "paper-on-device", "--seed", "1", "--time", "10", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    frame = cv2.imread(str(out / "frame.tif"), cv2.IMREAD_UNCHANGED)
+    assert frame.dtype.name == "uint16" and frame.shape == (2048, 2048)
+    truth = json.loads((out / "truth.json").read_text())
+    assert truth["t_s"] == 10.0 and truth["seed"] == 1
+    assert {"stage_um", "optics", "oems", "debris", "cells"} <= set(truth)
+    assert {"camera_matrix", "dist_coeffs", "pixel_size_um"} <= set(truth["optics"])
+    oem = truth["oems"][0]
+    assert {"id", "x_px", "y_px", "theta_rad", "x_um", "y_um"} <= set(oem)
+    assert 0 <= oem["x_px"] < 2048 and 0 <= oem["y_px"] < 2048
+
+
+def test_dataset_exports_frames_with_coco_annotations(tmp_path):
+    out = tmp_path / "data"
+    result = oemtwin("dataset", "paper-on-device", "--frames", "2", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    coco = json.loads((out / "annotations.json").read_text())
+    assert [image["file_name"] for image in coco["images"]] == ["images/frame_00000.tif",
+                                                                "images/frame_00001.tif"]
+    assert all((out / image["file_name"]).exists() for image in coco["images"])
+    names = {c["id"]: c["name"] for c in coco["categories"]}
+    oems = [a for a in coco["annotations"] if names[a["category_id"]] == "oem"]
+    assert len(oems) == 12  # 6 OEMs a frame, the whole small device in view
+    assert all(len(a["bbox"]) == 4 and "theta_rad" in a for a in oems)
+    assert "[2/2]" in result.stderr
+
+
+def test_snap_and_dataset_refuse_bad_options_with_one_line(tmp_path):
+    for args in (("snap", "paper-on-device", "--time", "-1", "--out", str(tmp_path / "x")),
+                 ("dataset", "paper-on-device", "--frames", "0", "--out", str(tmp_path / "y")),
+                 ("snap", "no-such-scenario", "--out", str(tmp_path / "z"))):
+        result = oemtwin(*args)
+        assert result.returncode == 2
+        assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+    assert not any(tmp_path.iterdir())  # nothing written

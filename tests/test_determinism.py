@@ -48,3 +48,28 @@ def test_timing_is_kept_out_of_the_result(records):
     text = (a / "result.json").read_text()
     assert "wall" not in text
     assert (a / "timing.json").exists()
+
+
+def _dep_run(out: Path, hash_seed: str) -> None:
+    env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+    subprocess.run(
+        [sys.executable, "-m", "twin.cli", "run", "paper-on-device", "--seed", "3", "--out",
+         str(out), "--time-limit-s", "30", "--quiet"],
+        capture_output=True, text=True, env=env, timeout=600, check=True)
+
+
+def test_dep_physics_runs_are_byte_identical_across_processes(tmp_path):
+    _dep_run(tmp_path / "a", "7")
+    _dep_run(tmp_path / "b", "9001")
+    for name in FILES:
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+
+
+def test_snapshots_are_byte_identical_across_processes(tmp_path):
+    for name, hash_seed in (("a", "3"), ("b", "77")):
+        env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+        subprocess.run([sys.executable, "-m", "twin.cli", "snap", "paper-on-device", "--seed", "2",
+                        "--time", "5", "--out", str(tmp_path / name)],
+                       capture_output=True, text=True, env=env, timeout=600, check=True)
+    for name in ("frame.tif", "truth.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name

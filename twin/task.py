@@ -16,6 +16,9 @@ a decrease of the OEM's remaining path length to its destination by at least
   oscillating trajectory.
 * ``unreachable_destination``: stalled for ``stall_timeout_s`` inside the
   operating space otherwise (no path, or avoidance blocking it).
+* ``oem_out_of_fov`` (decided by perception in ``twin/control.py``): unseen for
+  ``servo.lost_after_s`` while its last observed pose lies inside the camera
+  field, one OEM radius from its edges: it drifted out untrapped.
 
 At the time limit every unfinished OEM fails, its cause picked by the same
 tests without the time thresholds. A failed OEM stops; a target it had not
