@@ -44,4 +44,16 @@ def table_one_metrics(record: dict[str, Any]) -> dict[str, Any]:
         "time_s": round(time_s, 6),
         "speed_of_oems_mm_s": round(speed, 9),
         "speed_per_oem_mm_s": round(speed / n, 9) if n else 0.0,
+        "out_of_fov_confirmed": _out_of_fov_confirmed(oems),
     }
+
+
+def _out_of_fov_confirmed(oems: list[dict[str, Any]]) -> dict[str, int]:
+    """How many ``oem_out_of_fov`` decisions the rig's truth confirms (OEM truly outside the camera).
+
+    OEMs without ``truth_at_failure`` (records of real rigs) are not counted.
+    """
+    decided = [oem for oem in oems if oem.get("failure_cause") == "oem_out_of_fov"
+               and oem.get("truth_at_failure") is not None]
+    confirmed = sum(1 for oem in decided if not oem["truth_at_failure"]["in_camera"])
+    return {"decided": len(decided), "confirmed": confirmed}

@@ -252,7 +252,7 @@ class Controller:
             self.oem_seen = seen
             self.last_seen_s[seen] = now_s
             leash = self.scenario.servo.leash_um
-            for i in np.flatnonzero(seen):
+            for i in map(int, np.flatnonzero(seen)):
                 if not self.tasks[i].active:
                     continue
                 if np.hypot(*(m.pos[i] - xy[i])) > leash:
@@ -262,7 +262,7 @@ class Controller:
                     m.omega[i] = 0.0
                     self.servo_restarts += 1
             half = np.array(self.camera_field_um) / 2 - self.oem_radius_um
-            for i in np.flatnonzero(~seen):
+            for i in map(int, np.flatnonzero(~seen)):
                 task = self.tasks[i]
                 in_view = bool(np.all(np.abs(self.oem_xy[i] - self.stage_xy) <= half))
                 if (task.active and in_view
