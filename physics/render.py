@@ -135,12 +135,18 @@ class BrightfieldRenderer:
         yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
         r2 = ((xx - cx) ** 2 + (yy - cy) ** 2) / (cx**2 + cy**2)
         self._gain = np.clip(255.0 * (1.0 - vignetting * r2), 0, 255).astype(np.uint8)
-        self._adu_per_level = (2**bit_depth - 1) / 255.0
-        # Shot noise at the background level plus read noise, in ADU, one bank for the run.
+        full_scale = 2**bit_depth - 1
+        # Shot noise at the background level plus read noise, in ADU, one bank for the run,
+        # stored with a pedestal so that adding it is one saturating uint16 addition.
         electrons = background_level * full_well_e
-        sigma_adu = np.sqrt(electrons + read_noise_e**2) * (2**bit_depth - 1) / full_well_e
-        self._noise = [np.clip(rng.normal(0.0, sigma_adu, (h, w)), -32768, 32767).astype(np.int16)
-                       for _ in range(noise_frames)]
+        sigma_adu = np.sqrt(electrons + read_noise_e**2) * full_scale / full_well_e
+        self._pedestal_adu = int(np.ceil(5 * sigma_adu))
+        self._noise = [np.clip(rng.normal(self._pedestal_adu, sigma_adu, (h, w)), 0, 65535
+                               ).round().astype(np.uint16) for _ in range(noise_frames)]
+        levels = np.arange(256, dtype=np.float64)
+        self._adu_lut = np.clip(levels * full_scale / 255.0 - self._pedestal_adu, 0, 65535
+                                ).round().astype(np.uint16)
+        self._full_scale = full_scale
         self._cached_axis: tuple[float, float] | None = None
         self._linear_grid: np.ndarray | None = None
         self._background: np.ndarray | None = None
@@ -252,12 +258,15 @@ class BrightfieldRenderer:
         """A uint16 frame: exposure, vignetting, noise, bit depth and saturation applied."""
         levels = self.render_levels(axis_um, scene)
         frame = cv2.multiply(levels, self._gain, scale=exposure_gain / 255.0)
-        adu = cv2.multiply(frame, self._adu_per_level, dtype=cv2.CV_16U)
-        noise = self._noise[int(self._rng.integers(len(self._noise)))]
-        # Glare is far brighter than the illumination: it saturates wherever the lens puts it.
-        saturated = (frame >= 255) | (levels >= _GLARE_LEVEL)
-        out = cv2.add(adu, noise, dtype=cv2.CV_16U)
-        out[saturated] = 2**self.bit_depth - 1  # a saturated pixel reads full scale, noise or not
-        if self.bit_depth < 16:
-            np.minimum(out, 2**self.bit_depth - 1, out=out)
+        adu = cv2.LUT(frame, self._adu_lut)  # level -> ADU, less the noise pedestal
+        out = cv2.add(adu, self._noise[int(self._rng.integers(len(self._noise)))])
+        # Glare is far brighter than the illumination: it saturates wherever the lens puts it,
+        # and so does anything that the exposure pushes past full scale.
+        saturated = cv2.compare(levels, _GLARE_LEVEL, cv2.CMP_GE)
+        if exposure_gain > 1.0:
+            saturated = cv2.bitwise_or(saturated, cv2.compare(frame, 255, cv2.CMP_GE))
+        if self._full_scale < 65535:
+            out = cv2.min(out, self._full_scale)
+        # all ones below full scale OR full scale = full scale
+        cv2.bitwise_or(out, self._full_scale, dst=out, mask=saturated)
         return out

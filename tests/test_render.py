@@ -129,3 +129,11 @@ def test_the_same_seed_renders_the_same_bytes():
     a = SimulatedRig(scenario, 5, clock_s=lambda: 0.0).camera.snap().image
     b = SimulatedRig(scenario, 5, clock_s=lambda: 0.0).camera.snap().image
     assert a.tobytes() == b.tobytes()
+
+
+def test_a_12_bit_camera_reads_out_12_bit_values():
+    base = load_scenario("paper-on-device")
+    scenario = base.model_copy(update={"optics": base.optics.model_copy(update={"bit_depth": 12})})
+    image = SimulatedRig(scenario, 3, clock_s=lambda: 0.0).camera.snap().image
+    assert image.max() == 4095  # full scale at the scratches, never above
+    assert 0.4 * 4095 < float(np.median(image)) < 0.7 * 4095
