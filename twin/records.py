@@ -31,6 +31,7 @@ def write_record(out_dir: Path, files: dict[str, str | bytes]) -> None:
     staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         for name, content in files.items():
+            (staging / name).parent.mkdir(parents=True, exist_ok=True)
             if isinstance(content, bytes):
                 (staging / name).write_bytes(content)
             else:
