@@ -15,9 +15,10 @@ from hardware.interfaces import Camera, FieldGenerator, Frame, PoseSensor, Proje
 from physics.dep import DepParameters, DepWorld, FreeBodies, Patch
 from physics.device_map import DeviceMap, KeepOut, generate_device_map
 from physics.optics import CameraModel, ProjectorModel, rotation
-from physics.render import BrightfieldRenderer, CogwheelGeometry, Scene
+from physics.render import BrightfieldRenderer, Scene
 from physics.world import KinematicWorld, place_discs
 from scenarios.loader import ScenarioError
+from scenarios.oem_geometry import CogwheelGeometry
 from scenarios.schema import Scenario
 
 # SeedSequence spawn keys of the physical world's random streams (the twin uses 200+).
@@ -320,8 +321,7 @@ class SimulatedRig:
         self.field = SimFieldGenerator(self.world, clock_s)
         self.pose_sensor = TruthSensor(self.world, self.optics, clock_s,
                                        camera_limited=scenario.physics == "dep")
-        self.oem_geometry = CogwheelGeometry(oem.outer_diameter_um, oem.teeth, oem.tooth_depth_um,
-                                             oem.chamber_diameter_um, oem.aperture_width_um)
+        self.oem_geometry = CogwheelGeometry.from_config(oem)
 
         def renderer() -> BrightfieldRenderer:
             return BrightfieldRenderer(

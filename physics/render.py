@@ -24,43 +24,11 @@ import numpy as np
 
 from physics.device_map import DeviceMap
 from physics.optics import CameraModel
+from scenarios.oem_geometry import CogwheelGeometry
 
 _SUBPIXEL_BITS = 4
 _SUBPIXEL = 1 << _SUBPIXEL_BITS
 _GLARE_LEVEL = 250  # radiance levels at or above this are scattered glare
-
-
-@dataclass(frozen=True)
-class CogwheelGeometry:
-    """An OEM's outline (um): teeth on the outer rim, a circular chamber and an aperture slot."""
-
-    outer_diameter_um: float
-    teeth: int
-    tooth_depth_um: float
-    chamber_diameter_um: float
-    aperture_width_um: float
-
-    def outer_outline_um(self, samples_per_tooth: int = 8) -> np.ndarray:
-        """Outer rim (k, 2) around (0, 0), teeth as a square wave of half duty."""
-        r_out = self.outer_diameter_um / 2
-        if self.teeth == 0 or self.tooth_depth_um == 0:
-            angle = np.linspace(0, 2 * np.pi, 96, endpoint=False)
-            return np.stack([np.cos(angle), np.sin(angle)], axis=1) * r_out
-        n = self.teeth * samples_per_tooth
-        angle = np.linspace(0, 2 * np.pi, n, endpoint=False) + np.pi / (2 * self.teeth)
-        phase = (angle * self.teeth / (2 * np.pi)) % 1.0
-        radius = np.where(phase < 0.5, r_out, r_out - self.tooth_depth_um)
-        return np.stack([np.cos(angle) * radius, np.sin(angle) * radius], axis=1)
-
-    def chamber_outline_um(self) -> np.ndarray:
-        angle = np.linspace(0, 2 * np.pi, 64, endpoint=False)
-        return np.stack([np.cos(angle), np.sin(angle)], axis=1) * self.chamber_diameter_um / 2
-
-    def aperture_outline_um(self) -> np.ndarray:
-        """The slot from the chamber's centre out through the rim along +x."""
-        half = self.aperture_width_um / 2
-        reach = self.outer_diameter_um / 2 + 2.0
-        return np.array([[0.0, -half], [reach, -half], [reach, half], [0.0, half]])
 
 
 @dataclass(frozen=True)

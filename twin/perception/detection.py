@@ -1,0 +1,285 @@
+"""OEM detection in brightfield frames (III-E2): pre-detection, APT template matching, orientation.
+
+Works at ``scale`` of the camera resolution (half by default: an OEM is then
+about 62 px across) and reports positions in full-resolution pixels of the
+frame it was given (distorted, as the camera sees them).
+
+1. Pre-detection: bilateral filter, adaptive threshold against a Gaussian
+   local mean (OpenCV's stack blur) of the frame clipped just above its
+   median brightness (so that glare does not darken its surroundings),
+   morphological opening; connected
+   components far smaller or larger than an OEM's body area ``m_a`` are
+   removed. The remaining blobs form clusters (a blob joins a cluster when its
+   centroid lies within ``m_s / 2`` of a member's, ``m_s`` the OEM diameter),
+   and every combination of blobs in a cluster whose area lies in
+   ``[m_a-, m_a+]`` and whose bounding box's longest side lies in
+   ``[m_s-, m_s+]`` is a candidate; candidates with the same bounding box are
+   duplicates.
+2. APT matching: an APT vector is the mean of a binary image over ``rings``
+   concentric annuli of equal area (rotation invariant). The template's vector
+   comes from the OEM's body drawn from its geometry; each candidate's vectors
+   are computed on its own blobs only (so that a touching neighbour does not
+   disturb them) at every position of a window around its bounding box's
+   centre, and the position of least mean-squared error is the OEM's centre,
+   refined to sub-pixel by a parabola, if that error is at most ``t_apt_d``.
+   Weaker candidates within ``m_s / 2`` of a better one are dropped.
+3. Orientation: the maximum of the distance transform of the non-body pixels
+   over the annulus between the chamber and the outer rim is the aperture; its
+   direction from the centre is ``theta``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.sparse.csgraph import connected_components
+
+from scenarios.oem_geometry import CogwheelGeometry
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    scale: float = 0.5
+    bilateral_diameter_px: int = 5
+    bilateral_sigma_level: float = 30.0
+    threshold_offset_level: float = 6.0
+    opening_px: int = 3
+    min_blob_share: float = 0.08  # of m_a: smaller components are noise
+    area_bounds: tuple[float, float] = (0.55, 1.35)  # of m_a
+    size_bounds: tuple[float, float] = (0.75, 1.2)  # of m_s
+    max_cluster_blobs: int = 6
+    rings: int = 8
+    search_px: int = 6  # half window of the APT search, working pixels
+    t_apt_d: float = 0.02
+
+
+@dataclass(frozen=True)
+class Detection:
+    x_px: float
+    y_px: float
+    theta_rad: float
+    score: float  # APT mean-squared error: 0 is a perfect match
+
+    def as_dict(self) -> dict[str, float]:
+        return {"x_px": round(self.x_px, 3), "y_px": round(self.y_px, 3),
+                "theta_rad": round(self.theta_rad, 5), "score": round(self.score, 6)}
+
+
+def ring_kernels(radius_px: float, rings: int) -> np.ndarray:
+    """(rings, k, k) float32 kernels: each annulus of equal area, normalised to a mean."""
+    half = int(np.ceil(radius_px))
+    yy, xx = np.mgrid[-half:half + 1, -half:half + 1]
+    r = np.hypot(xx, yy)
+    edges = radius_px * np.sqrt(np.arange(rings + 1) / rings)
+    kernels = np.zeros((rings, 2 * half + 1, 2 * half + 1), np.float32)
+    for k in range(rings):
+        ring = (r >= edges[k]) & (r < edges[k + 1])
+        kernels[k][ring] = 1.0 / max(int(ring.sum()), 1)
+    return kernels
+
+
+def apt_vector(mask: np.ndarray, kernels: np.ndarray) -> np.ndarray:
+    """The APT vector of a square mask centred on its middle pixel (same size as the kernels)."""
+    size = kernels.shape[1]
+    pad = max(size - min(mask.shape), 0) // 2 + 1
+    mask = cv2.copyMakeBorder(mask, pad, pad, pad, pad, cv2.BORDER_CONSTANT, 0)
+    h, w = mask.shape
+    y0, x0 = (h - size) // 2, (w - size) // 2
+    window = mask[y0:y0 + size, x0:x0 + size].astype(np.float32)
+    return (kernels * window[None]).sum(axis=(1, 2))
+
+
+class OemDetector:
+    """Detects cogwheel OEMs of one geometry in frames of one pixel size."""
+
+    def __init__(self, geometry: CogwheelGeometry, pixel_size_um: float,
+                 settings: DetectorSettings | None = None, bit_depth: int = 16) -> None:
+        self.geometry = geometry
+        self.settings = s = settings or DetectorSettings()
+        self.bit_depth = bit_depth
+        px_per_um = s.scale / pixel_size_um
+        self.diameter_px = geometry.outer_diameter_um * px_per_um  # m_s, working pixels
+        self.template = geometry.body_mask(px_per_um)
+        self.body_area_px = float(self.template.sum())  # m_a
+        self.apt_radius_px = self.template.shape[0] / 2.0
+        self.kernels = ring_kernels(self.apt_radius_px, s.rings)
+        self.template_apt = apt_vector(self.template, self.kernels)
+        self.block_px = int(self.diameter_px * 1.5) | 1
+        # Orientation: the annulus between the chamber and the teeth's roots.
+        self.ring_inner_px = geometry.chamber_diameter_um / 2 * px_per_um
+        self.ring_outer_px = (geometry.outer_diameter_um / 2 - geometry.tooth_depth_um) * px_per_um
+
+    # ---------------------------------------------------------------- stages
+    def binarise(self, image: np.ndarray) -> np.ndarray:
+        """The thresholded, opened image T_t at the working scale (uint8 0/1)."""
+        s = self.settings
+        if image.ndim != 2:
+            raise ValueError(f"a frame must be a single-channel image, got shape {image.shape}")
+        small = cv2.resize(image, None, fx=s.scale, fy=s.scale, interpolation=cv2.INTER_AREA)
+        if small.dtype != np.uint8:
+            small = cv2.convertScaleAbs(small, alpha=255.0 / (2**self.bit_depth - 1))
+        smooth = cv2.bilateralFilter(small, s.bilateral_diameter_px, s.bilateral_sigma_level,
+                                     s.bilateral_diameter_px)
+        # Glare (scratches) would raise the local mean around it and merge its
+        # surroundings into blobs: clip brightness just above the background first.
+        ceiling = int(np.median(smooth[::8, ::8])) + 2 * int(s.threshold_offset_level)
+        local_mean = cv2.stackBlur(np.minimum(smooth, np.uint8(min(ceiling, 255))),
+                                   (self.block_px, self.block_px))
+        dark = cv2.compare(cv2.add(smooth, int(s.threshold_offset_level)), local_mean, cv2.CMP_LT)
+        binary = (dark > 0).astype(np.uint8)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (s.opening_px, s.opening_px))
+        return cv2.morphologyEx(binary, cv2.MORPH_OPEN, kernel)
+
+    def _candidates(self, labels: np.ndarray, stats: np.ndarray, centroids: np.ndarray
+                    ) -> list[tuple[list[int], tuple[int, int, int, int]]]:
+        s = self.settings
+        m_a, m_s = self.body_area_px, self.diameter_px
+        area = stats[:, cv2.CC_STAT_AREA]
+        keep = [k for k in range(1, len(stats))
+                if s.min_blob_share * m_a <= area[k] <= s.area_bounds[1] * m_a]
+        if not keep:
+            return []
+        xy = centroids[keep]
+        near = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2) < m_s / 2
+        n_clusters, cluster_of = connected_components(near, directed=False)
+        candidates = []
+        seen_boxes: set[tuple[int, int, int, int]] = set()
+        for c in range(n_clusters):
+            members = [keep[k] for k in np.flatnonzero(cluster_of == c)]
+            if len(members) > s.max_cluster_blobs:  # keep the largest: combinations explode
+                members = sorted(members, key=lambda k: -area[k])[: s.max_cluster_blobs]
+            for size in range(1, len(members) + 1):
+                for combo in itertools.combinations(members, size):
+                    total = int(area[list(combo)].sum())
+                    if not (s.area_bounds[0] * m_a <= total <= s.area_bounds[1] * m_a):
+                        continue
+                    x0 = min(int(stats[k, cv2.CC_STAT_LEFT]) for k in combo)
+                    y0 = min(int(stats[k, cv2.CC_STAT_TOP]) for k in combo)
+                    x1 = max(int(stats[k, cv2.CC_STAT_LEFT] + stats[k, cv2.CC_STAT_WIDTH]) for k in combo)
+                    y1 = max(int(stats[k, cv2.CC_STAT_TOP] + stats[k, cv2.CC_STAT_HEIGHT]) for k in combo)
+                    side = max(x1 - x0, y1 - y0)
+                    if not (s.size_bounds[0] * m_s <= side <= s.size_bounds[1] * m_s):
+                        continue
+                    box = (x0, y0, x1, y1)
+                    if box in seen_boxes:
+                        continue
+                    seen_boxes.add(box)
+                    candidates.append((list(combo), box))
+        return candidates
+
+    def _match(self, labels: np.ndarray, combo: list[int], box: tuple[int, int, int, int]
+               ) -> tuple[float, float, float, np.ndarray, tuple[int, int]] | None:
+        """Least-MSE APT position of one candidate: (x, y, mse, its mask crop, crop origin)."""
+        s = self.settings
+        half_k = self.kernels.shape[1] // 2
+        cx, cy = (box[0] + box[2]) // 2, (box[1] + box[3]) // 2
+        reach = half_k + s.search_px
+        h, w = labels.shape
+        x0, y0 = max(cx - reach, 0), max(cy - reach, 0)
+        x1, y1 = min(cx + reach + 1, w), min(cy + reach + 1, h)
+        crop = np.isin(labels[y0:y1, x0:x1], combo).astype(np.float32)
+        padded = cv2.copyMakeBorder(crop, half_k, half_k, half_k, half_k, cv2.BORDER_CONSTANT, 0)
+        errors = np.zeros(crop.shape, np.float32)
+        for k, kernel in enumerate(self.kernels):
+            ring_mean = cv2.filter2D(padded, cv2.CV_32F, kernel, borderType=cv2.BORDER_CONSTANT)
+            ring_mean = ring_mean[half_k:half_k + crop.shape[0], half_k:half_k + crop.shape[1]]
+            errors += (ring_mean - self.template_apt[k]) ** 2
+        errors /= len(self.kernels)
+        # Search only around the box centre.
+        sx0, sy0 = max(cx - s.search_px - x0, 0), max(cy - s.search_px - y0, 0)
+        sx1, sy1 = min(cx + s.search_px + 1 - x0, crop.shape[1]), min(cy + s.search_px + 1 - y0, crop.shape[0])
+        window = errors[sy0:sy1, sx0:sx1]
+        if window.size == 0:
+            return None
+        iy, ix = np.unravel_index(int(np.argmin(window)), window.shape)
+        best = float(window[iy, ix])
+        if best > s.t_apt_d:
+            return None
+        ey, ex = iy + sy0, ix + sx0
+        dx = _parabola_offset(errors, ey, ex, axis=1)
+        dy = _parabola_offset(errors, ey, ex, axis=0)
+        return ex + dx + x0, ey + dy + y0, best, crop, (x0, y0)
+
+    def _refine_centre(self, crop: np.ndarray, origin: tuple[int, int], x: float, y: float
+                       ) -> tuple[float, float]:
+        """Least-squares circle through the teeth's tips near the APT centre (Kasa's fit).
+
+        A damaged part of the rim only removes points; fewer than a quarter of the
+        expected tips keep the APT centre.
+        """
+        contours, _ = cv2.findContours((crop > 0).astype(np.uint8), cv2.RETR_EXTERNAL,
+                                       cv2.CHAIN_APPROX_NONE)
+        if not contours:
+            return x, y
+        points = np.vstack([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+        points += np.asarray(origin, float)
+        r_out = self.diameter_px / 2
+        depth = self.geometry.tooth_depth_um / self.geometry.outer_diameter_um * self.diameter_px
+        r = np.hypot(points[:, 0] - x, points[:, 1] - y)
+        tips = points[(r >= r_out - 0.6 * depth) & (r <= r_out + 3.0)]
+        if len(tips) < 0.25 * 2 * np.pi * r_out * 0.5:
+            return x, y
+        # x^2 + y^2 = 2 a x + 2 b y + c
+        design = np.column_stack([2 * tips[:, 0], 2 * tips[:, 1], np.ones(len(tips))])
+        target = (tips**2).sum(axis=1)
+        (a, b, _c), *_ = np.linalg.lstsq(design, target, rcond=None)
+        if np.hypot(a - x, b - y) > self.settings.search_px:
+            return x, y
+        return float(a), float(b)
+
+    def _orientation(self, crop: np.ndarray, origin: tuple[int, int], x: float, y: float) -> float:
+        body = crop > 0
+        free = np.ascontiguousarray((~body).astype(np.uint8))
+        distance = cv2.distanceTransform(free, cv2.DIST_L2, 3)
+        yy, xx = np.mgrid[0:crop.shape[0], 0:crop.shape[1]]
+        rel_x, rel_y = xx + origin[0] - x, yy + origin[1] - y
+        r = np.hypot(rel_x, rel_y)
+        ring = (r >= self.ring_inner_px) & (r <= self.ring_outer_px)
+        if not ring.any():
+            return 0.0
+        scores = np.where(ring, distance, -1.0)
+        peak = scores.max()
+        # The aperture: the centroid of the ring's pixels near the distance maximum.
+        near_peak = ring & (distance >= 0.8 * peak)
+        return float(np.arctan2(rel_y[near_peak].mean(), rel_x[near_peak].mean()))
+
+    # ---------------------------------------------------------------- all
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """Every OEM found in ``image`` (full-resolution pixel coordinates), best first."""
+        binary = self.binarise(image)
+        count, labels, stats, centroids = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        found: list[tuple[float, float, float, float]] = []
+        for combo, box in self._candidates(labels, stats, centroids):
+            matched = self._match(labels, combo, box)
+            if matched is None:
+                continue
+            x, y, mse, crop, origin = matched
+            x, y = self._refine_centre(crop, origin, x, y)
+            found.append((mse, x, y, self._orientation(crop, origin, x, y)))
+        found.sort()
+        kept: list[tuple[float, float, float, float]] = []
+        for mse, x, y, theta in found:
+            if all(np.hypot(x - kx, y - ky) >= self.diameter_px / 2 for _, kx, ky, _ in kept):
+                kept.append((mse, x, y, theta))
+        scale = self.settings.scale
+        return [Detection((x + 0.5) / scale - 0.5, (y + 0.5) / scale - 0.5, theta, mse)
+                for mse, x, y, theta in kept]
+
+
+def _parabola_offset(values: np.ndarray, row: int, col: int, axis: int) -> float:
+    """Sub-pixel offset of a minimum from a parabola through it and its two neighbours."""
+    if axis == 1:
+        if col == 0 or col == values.shape[1] - 1:
+            return 0.0
+        a, b, c = values[row, col - 1], values[row, col], values[row, col + 1]
+    else:
+        if row == 0 or row == values.shape[0] - 1:
+            return 0.0
+        a, b, c = values[row - 1, col], values[row, col], values[row + 1, col]
+    curvature = a - 2 * b + c
+    if curvature <= 0:
+        return 0.0
+    return float(np.clip(0.5 * (a - c) / curvature, -0.5, 0.5))
