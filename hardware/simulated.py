@@ -27,6 +27,7 @@ STREAM_OEM_PLACEMENT = 102
 STREAM_DEP = 103
 STREAM_FREE_BODIES = 104
 STREAM_RENDERER = 105
+STREAM_DAMAGE = 106
 
 World = KinematicWorld | DepWorld
 
@@ -171,7 +172,8 @@ class SimCamera(Camera):
 
     def __init__(self, world: World, optics: Optics, clock_s: Callable[[], float],
                  renderer_factory: Callable[[], BrightfieldRenderer], bit_depth: int,
-                 exposure_ms: float) -> None:
+                 exposure_ms: float, oem_damage: np.ndarray) -> None:
+        self.oem_damage = oem_damage
         self._world = world
         self._optics = optics
         self._clock_s = clock_s
@@ -185,10 +187,10 @@ class SimCamera(Camera):
         w = self._world
         if isinstance(w, DepWorld):
             return Scene(w.oem_xy_um, w.oem_theta_rad, w.free_xy_um, w.free_theta_rad,
-                         w.free.radius_um, w.free.is_cell)
+                         w.free.radius_um, w.free.is_cell, self.oem_damage)
         empty = np.zeros(0)
         return Scene(w.oem_xy_um, w.oem_theta_rad, np.zeros((0, 2)), empty, empty,
-                     np.zeros(0, bool))
+                     np.zeros(0, bool), self.oem_damage)
 
     def snap(self) -> Frame:
         now = self._clock_s()
@@ -230,7 +232,7 @@ class TruthSensor(PoseSensor):
         seen = np.ones(len(xy), bool)
         if self._camera_limited:
             o = self._optics
-            seen = o.camera.in_frame(o.camera.device_to_pixel(xy, o.axis_um()))
+            seen = o.camera.sees(xy, o.axis_um())
         return xy, self._world.oem_theta_rad.copy(), seen
 
     def device_obstacles(self) -> tuple[np.ndarray, float]:
@@ -331,8 +333,13 @@ class SimulatedRig:
                 read_noise_e=optics.read_noise_e, background_level=optics.background_level,
                 scratches=optics.scratches)
 
+        damage_rng = stream(seed, STREAM_DAMAGE)
+        damaged = damage_rng.uniform(size=oem.count) < oem.damaged_share
+        self.oem_damage = np.column_stack([
+            damage_rng.uniform(-np.pi, np.pi, oem.count),
+            np.where(damaged, damage_rng.uniform(0.12, 0.2, oem.count) * oem.outer_diameter_um, 0.0)])
         self.camera = SimCamera(self.world, self.optics, clock_s, renderer, optics.bit_depth,
-                                optics.exposure_ms)
+                                optics.exposure_ms, self.oem_damage)
         self._clock_s = clock_s
 
     def _dep_world(self, scenario: Scenario, seed: int, oem_xy: np.ndarray, theta: np.ndarray,
@@ -361,7 +368,7 @@ class SimulatedRig:
         o = self.optics
         xy = self.world.oem_xy_um[oem]
         axis = o.axis_um()
-        in_camera = bool(o.camera.in_frame(o.camera.device_to_pixel(xy, axis))[0])
+        in_camera = bool(o.camera.sees(xy[None, :], axis)[0])
         rel = (xy - axis) @ rotation(o.camera.rotation_rad)
         half = np.array(o.projector.field_um) / 2
         return {"xy_um": [round(float(xy[0]), 3), round(float(xy[1]), 3)],
@@ -382,12 +389,13 @@ class SimulatedRig:
         ahead = xy + 10.0 * np.stack([np.cos(theta), np.sin(theta)], axis=1)
         ahead_px = cam.device_to_pixel(ahead, axis)
         oems = []
-        for k in np.flatnonzero(cam.in_frame(centre_px)):
+        for k in np.flatnonzero(cam.sees(xy, axis)):
             d = ahead_px[k] - centre_px[k]
             oems.append({"id": int(k), "x_px": round(float(centre_px[k, 0]), 3),
                          "y_px": round(float(centre_px[k, 1]), 3),
                          "theta_rad": round(float(np.arctan2(d[1], d[0])), 5),
-                         "x_um": round(float(xy[k, 0]), 3), "y_um": round(float(xy[k, 1]), 3)})
+                         "x_um": round(float(xy[k, 0]), 3), "y_um": round(float(xy[k, 1]), 3),
+                         "damaged": bool(self.oem_damage[k, 1] > 0)})
         debris, cells = [], []
         scene = self.camera.scene()
         for k in range(len(scene.free_xy_um)):
@@ -396,9 +404,10 @@ class SimulatedRig:
             squash = 1.0 if scene.free_is_cell[k] else 0.65
             c, s_ = np.cos(scene.free_theta_rad[k]), np.sin(scene.free_theta_rad[k])
             local = np.stack([np.cos(angle) * r, np.sin(angle) * r * squash], axis=1)
-            outline = cam.device_to_pixel(local @ np.array([[c, s_], [-s_, c]]) + scene.free_xy_um[k], axis)
-            if not cam.in_frame(outline).any():
+            outline_um = local @ np.array([[c, s_], [-s_, c]]) + scene.free_xy_um[k]
+            if not cam.sees(outline_um, axis).any():
                 continue
+            outline = cam.device_to_pixel(outline_um, axis)
             row = {"outline_px": [[round(float(u), 2), round(float(v), 2)] for u, v in outline]}
             (cells if scene.free_is_cell[k] else debris).append(row)
         odometry = self.stage.get_position_um()
@@ -425,9 +434,8 @@ class SimulatedRig:
         self.world.advance_to(self._clock_s())
         o = self.optics
         xy = self.world.oem_xy_um
-        camera_px = o.camera.device_to_pixel(xy, o.axis_um())
         return {
             "oem_travelled_um": [float(v) for v in self.world.travelled_um],
             "oem_xy_um": [[round(float(a), 3), round(float(b), 3)] for a, b in xy],
-            "oem_in_camera": [bool(v) for v in o.camera.in_frame(camera_px)],
+            "oem_in_camera": [bool(v) for v in o.camera.sees(xy, o.axis_um())],
         }

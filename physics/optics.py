@@ -95,6 +95,21 @@ class CameraModel:
         return ((uv[:, 0] >= -0.5 + margin_px) & (uv[:, 0] <= self.width_px - 0.5 - margin_px)
                 & (uv[:, 1] >= -0.5 + margin_px) & (uv[:, 1] <= self.height_px - 0.5 - margin_px))
 
+    def sees(self, xy_um: np.ndarray, centre_um: np.ndarray) -> np.ndarray:
+        """Which device points (n, 2) the camera images onto its sensor (bool (n,)).
+
+        The distortion polynomial folds points far outside the field back into
+        it, so a point must also lie near the sensor before distortion.
+        """
+        return self.near_sensor(xy_um, centre_um) & self.in_frame(self.device_to_pixel(xy_um, centre_um))
+
+    def near_sensor(self, xy_um: np.ndarray, centre_um: np.ndarray) -> np.ndarray:
+        """Device points whose undistorted image lies within a quarter field of the sensor,
+        where the distortion model holds."""
+        uv = self.device_to_undistorted_px(xy_um, centre_um)
+        return ((uv[:, 0] > -0.25 * self.width_px) & (uv[:, 0] < 1.25 * self.width_px)
+                & (uv[:, 1] > -0.25 * self.height_px) & (uv[:, 1] < 1.25 * self.height_px))
+
     def undistortion_grid_px(self) -> np.ndarray:
         """For every observed pixel, its undistorted position: (h, w, 2) float32.
 

@@ -57,6 +57,7 @@ class Scene:
     free_theta_rad: np.ndarray
     free_radius_um: np.ndarray
     free_is_cell: np.ndarray
+    oem_damage: np.ndarray | None = None  # (n, 2): bite angle (rad, OEM frame), bite radius (um)
 
 
 def _device_texture(device: DeviceMap, scratches: int, rng: np.random.Generator,
@@ -155,7 +156,10 @@ class BrightfieldRenderer:
         return self.camera.device_to_pixel(device, axis_um)
 
     def _draw_oem(self, frame: np.ndarray, xy_um: np.ndarray, theta_rad: float,
-                  axis_um: np.ndarray, dirty: list[tuple[int, int, int, int]]) -> None:
+                  axis_um: np.ndarray, dirty: list[tuple[int, int, int, int]],
+                  bite: np.ndarray) -> None:
+        if not self.camera.near_sensor(xy_um[None, :], axis_um)[0]:
+            return  # far outside: the distortion model would fold it into the frame
         outer = self._to_pixels(self._body_um, xy_um, theta_rad, axis_um)
         x0, y0 = np.floor(outer.min(axis=0)).astype(int) - 4
         x1, y1 = np.ceil(outer.max(axis=0)).astype(int) + 5
@@ -172,6 +176,11 @@ class BrightfieldRenderer:
         poly(outer, 255)
         poly(self._to_pixels(self._chamber_um, xy_um, theta_rad, axis_um), 0)
         poly(self._to_pixels(self._aperture_um, xy_um, theta_rad, axis_um), 0)
+        if bite[1] > 0:  # a damaged OEM: a piece of its rim broken off
+            angle = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+            centre = self.oem.outer_diameter_um / 2 * np.array([np.cos(bite[0]), np.sin(bite[0])])
+            piece = centre + bite[1] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+            poly(self._to_pixels(piece, xy_um, theta_rad, axis_um), 0)
         rim = mask - cv2.erode(mask, np.ones((3, 3), np.uint8), iterations=2)
         bx0, by0, bx1, by1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
         view = frame[by0:by1, bx0:bx1]
@@ -183,8 +192,10 @@ class BrightfieldRenderer:
 
     def _draw_free(self, frame: np.ndarray, xy_um: np.ndarray, theta_rad: float, radius_um: float,
                    is_cell: bool, axis_um: np.ndarray, dirty: list[tuple[int, int, int, int]]) -> None:
-        centre = self.camera.device_to_pixel(xy_um[None, :], axis_um)[0]
         radius_px = radius_um / self.camera.pixel_size_um
+        if not self.camera.near_sensor(xy_um[None, :], axis_um)[0]:
+            return  # far outside: the distortion model would fold it into the frame
+        centre = self.camera.device_to_pixel(xy_um[None, :], axis_um)[0]
         h, w = frame.shape
         if not (-radius_px <= centre[0] <= w + radius_px and -radius_px <= centre[1] <= h + radius_px):
             return
@@ -207,8 +218,9 @@ class BrightfieldRenderer:
         """The noiseless uint8 frame before vignetting (radiance levels, 255 saturates)."""
         frame = self.background(axis_um).copy()
         dirty: list[tuple[int, int, int, int]] = []
-        for xy, theta in zip(scene.oem_xy_um, scene.oem_theta_rad):
-            self._draw_oem(frame, xy, float(theta), axis_um, dirty)
+        damage = scene.oem_damage if scene.oem_damage is not None else np.zeros((len(scene.oem_xy_um), 2))
+        for xy, theta, bite in zip(scene.oem_xy_um, scene.oem_theta_rad, damage):
+            self._draw_oem(frame, xy, float(theta), axis_um, dirty, bite)
         for xy, theta, radius, cell in zip(scene.free_xy_um, scene.free_theta_rad,
                                            scene.free_radius_um, scene.free_is_cell):
             self._draw_free(frame, xy, float(theta), float(radius), bool(cell), axis_um, dirty)

@@ -123,6 +123,8 @@ class OemConfig(MotionLimits):
     tooth_depth_um: NonNegativeFloat = 14.0
     chamber_diameter_um: PositiveFloat = 110.0
     aperture_width_um: PositiveFloat = 50.0
+    damaged_share: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.0, description="share of OEMs with a piece of their rim broken off (drawn from the seed)")
 
     @property
     def clearance_radius_um(self) -> float:

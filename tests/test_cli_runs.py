@@ -84,3 +84,34 @@ def test_snap_and_dataset_refuse_bad_options_with_one_line(tmp_path):
         assert result.returncode == 2
         assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_detect_prints_the_oems_of_a_snapped_frame(tmp_path):
+    out = tmp_path / "snap"
+    assert oemtwin("snap", "paper-on-device", "--seed", "2", "--out", str(out)).returncode == 0
+    result = oemtwin("detect", str(out / "frame.tif"), "--scenario", "paper-on-device")
+    assert result.returncode == 0, result.stderr
+    found = json.loads(result.stdout)
+    truth = json.loads((out / "truth.json").read_text())["oems"]
+    assert len(found) == len(truth)
+    assert all({"x_px", "y_px", "theta_rad", "score"} <= set(f) for f in found)
+    for t in truth:
+        nearest = min(((f["x_px"] - t["x_px"]) ** 2 + (f["y_px"] - t["y_px"]) ** 2) ** 0.5 for f in found)
+        assert nearest <= 2.0
+
+
+def test_detect_refuses_unreadable_and_wrong_sized_images(tmp_path):
+    import cv2
+    import numpy as np
+
+    garbage = tmp_path / "garbage.tif"
+    garbage.write_text("not an image")
+    small = tmp_path / "small.tif"
+    cv2.imwrite(str(small), np.zeros((100, 120), np.uint16))
+    colour = tmp_path / "colour.png"
+    cv2.imwrite(str(colour), np.zeros((2048, 2048, 3), np.uint8))
+    for path, words in ((garbage, "not an image"), (small, "120 x 100 px"),
+                        (colour, "3-channel"), (tmp_path / "missing.tif", "no such image")):
+        result = oemtwin("detect", str(path), "--scenario", "paper-on-device")
+        assert result.returncode == 2 and words in result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1 and result.stdout == ""

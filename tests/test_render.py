@@ -64,6 +64,7 @@ def _grid_rig(distortion_k1: float) -> tuple[SimulatedRig, np.ndarray]:
     scenario = base.model_copy(update={
         "physics": "kinematic",
         "map": base.map.model_copy(update={"width_mm": 6.0, "height_mm": 6.0, "static_blobs": 0}),
+        "oems": base.oems.model_copy(update={"count": 16, "damaged_share": 0.0}),
         "optics": base.optics.model_copy(update={"distortion_k1": distortion_k1, "scratches": 0,
                                                  "camera_rotation_rad": 0.05}),
         "areas": base.areas.model_copy(update={

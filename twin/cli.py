@@ -4,6 +4,7 @@
     oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR
     oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
     oemtwin dataset SCENARIO --frames N [--time T] [--first-seed S] --out DIR
+    oemtwin detect IMAGE --scenario SCENARIO
 
 SCENARIO is a TOML file or the name of a built-in scenario (``paper-simulation``,
 ``paper-on-device``, ``smoke``). Bad input exits with status 2 and one line on stderr.
@@ -54,6 +55,10 @@ def _parser() -> argparse.ArgumentParser:
     data.add_argument("--time", type=float, default=0.0, help="simulated seconds into each run")
     data.add_argument("--first-seed", type=int, default=0)
     data.add_argument("--out", type=Path, required=True)
+    detect = sub.add_parser("detect", help="find OEMs in a brightfield image; prints JSON")
+    detect.add_argument("image", type=Path)
+    detect.add_argument("--scenario", required=True,
+                        help="the scenario whose OEM geometry and optics the image follows")
     return parser
 
 
@@ -65,6 +70,8 @@ def _positive(name: str, value: float | None) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "detect":
+        return _detect(args.image, args.scenario)
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
@@ -132,6 +139,46 @@ def main(argv: list[str] | None = None) -> int:
         print(table, end="")
         return 0
     return EXIT_BAD_INPUT
+
+
+def _detect(image_path: Path, scenario_name: str) -> int:
+    """``oemtwin detect``: one JSON object per OEM found, best match first."""
+    try:
+        scenario = load_scenario(scenario_name)
+    except ScenarioError as exc:
+        print(f"oemtwin: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    import cv2
+    import numpy as np
+
+    from scenarios.oem_geometry import CogwheelGeometry
+    from twin.perception.detection import OemDetector
+
+    if not image_path.is_file():
+        print(f"oemtwin: {image_path}: no such image file", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    image = cv2.imread(str(image_path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        print(f"oemtwin: {image_path}: not an image that OpenCV can read", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    optics = scenario.optics
+    expected = (optics.sensor_height_px, optics.sensor_width_px)
+    if image.ndim != 2:
+        print(f"oemtwin: {image_path}: a {image.shape[2]}-channel image; the detector needs a "
+              "single-channel brightfield frame", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if image.shape != expected:
+        print(f"oemtwin: {image_path}: {image.shape[1]} x {image.shape[0]} px, but scenario "
+              f"{scenario.name!r} has a {expected[1]} x {expected[0]} px camera", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if image.dtype not in (np.uint8, np.uint16):
+        print(f"oemtwin: {image_path}: {image.dtype} pixels; expected 8- or 16-bit", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    bit_depth = 8 if image.dtype == np.uint8 else optics.bit_depth
+    detector = OemDetector(CogwheelGeometry.from_config(scenario.oems), optics.pixel_size_um,
+                           bit_depth=bit_depth)
+    print(json.dumps([d.as_dict() for d in detector.detect(image)], indent=2))
+    return 0
 
 
 if __name__ == "__main__":

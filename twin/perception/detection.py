@@ -10,18 +10,23 @@ frame it was given (distorted, as the camera sees them).
    morphological opening; connected
    components far smaller or larger than an OEM's body area ``m_a`` are
    removed. The remaining blobs form clusters (a blob joins a cluster when its
-   centroid lies within ``m_s / 2`` of a member's, ``m_s`` the OEM diameter),
+   centroid lies within ``cluster_reach * m_s`` of a member's, ``m_s`` the OEM
+   diameter),
    and every combination of blobs in a cluster whose area lies in
    ``[m_a-, m_a+]`` and whose bounding box's longest side lies in
    ``[m_s-, m_s+]`` is a candidate; candidates with the same bounding box are
-   duplicates.
+   duplicates. A blob of two to a few OEMs' area (touching OEMs that the
+   opening could not part) is a candidate that may hold several OEMs.
 2. APT matching: an APT vector is the mean of a binary image over ``rings``
    concentric annuli of equal area (rotation invariant). The template's vector
    comes from the OEM's body drawn from its geometry; each candidate's vectors
    are computed on its own blobs only (so that a touching neighbour does not
    disturb them) at every position of a window around its bounding box's
    centre, and the position of least mean-squared error is the OEM's centre,
-   refined to sub-pixel by a parabola, if that error is at most ``t_apt_d``.
+   refined to sub-pixel by a parabola, if that error is at most ``t_apt_d``
+   (in a merged blob, every such minimum at least 0.8 ``m_s`` from a better
+   one). The centre is then refined by a least-squares circle through the
+   teeth's tips.
    Weaker candidates within ``m_s / 2`` of a better one are dropped.
 3. Orientation: the maximum of the distance transform of the non-body pixels
    over the annulus between the chamber and the outer rim is the aperture; its
@@ -50,7 +55,12 @@ class DetectorSettings:
     min_blob_share: float = 0.08  # of m_a: smaller components are noise
     area_bounds: tuple[float, float] = (0.55, 1.35)  # of m_a
     size_bounds: tuple[float, float] = (0.75, 1.2)  # of m_s
+    # Blobs cluster when their centroids are closer than this share of m_s. The paper
+    # says 1/2; the two halves of a ring broken on the side opposite its aperture
+    # lie up to about 0.7 m_s apart, so that 1/2 would lose such a damaged OEM.
+    cluster_reach: float = 0.75
     max_cluster_blobs: int = 6
+    merged_max_oems: float = 4.5  # a blob up to this many OEM areas may hold touching OEMs
     rings: int = 8
     search_px: int = 6  # half window of the APT search, working pixels
     t_apt_d: float = 0.02
@@ -133,19 +143,31 @@ class OemDetector:
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (s.opening_px, s.opening_px))
         return cv2.morphologyEx(binary, cv2.MORPH_OPEN, kernel)
 
-    def _candidates(self, labels: np.ndarray, stats: np.ndarray, centroids: np.ndarray
-                    ) -> list[tuple[list[int], tuple[int, int, int, int]]]:
+    def _candidates(self, stats: np.ndarray, centroids: np.ndarray
+                    ) -> list[tuple[list[int], tuple[int, int, int, int], bool]]:
+        """(blobs, bounding box, merged) of every candidate; ``merged``: several OEMs in one blob."""
         s = self.settings
         m_a, m_s = self.body_area_px, self.diameter_px
         area = stats[:, cv2.CC_STAT_AREA]
+
+        def box_of(blobs: tuple[int, ...] | list[int]) -> tuple[int, int, int, int]:
+            return (min(int(stats[k, cv2.CC_STAT_LEFT]) for k in blobs),
+                    min(int(stats[k, cv2.CC_STAT_TOP]) for k in blobs),
+                    max(int(stats[k, cv2.CC_STAT_LEFT] + stats[k, cv2.CC_STAT_WIDTH]) for k in blobs),
+                    max(int(stats[k, cv2.CC_STAT_TOP] + stats[k, cv2.CC_STAT_HEIGHT]) for k in blobs))
+
+        candidates: list[tuple[list[int], tuple[int, int, int, int], bool]] = []
+        # Touching OEMs that the opening could not part: one blob of a few OEMs' area.
+        for k in range(1, len(stats)):
+            if s.area_bounds[1] * m_a < area[k] <= s.merged_max_oems * m_a:
+                candidates.append(([k], box_of([k]), True))
         keep = [k for k in range(1, len(stats))
                 if s.min_blob_share * m_a <= area[k] <= s.area_bounds[1] * m_a]
         if not keep:
-            return []
+            return candidates
         xy = centroids[keep]
-        near = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2) < m_s / 2
+        near = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2) < s.cluster_reach * m_s
         n_clusters, cluster_of = connected_components(near, directed=False)
-        candidates = []
         seen_boxes: set[tuple[int, int, int, int]] = set()
         for c in range(n_clusters):
             members = [keep[k] for k in np.flatnonzero(cluster_of == c)]
@@ -156,52 +178,77 @@ class OemDetector:
                     total = int(area[list(combo)].sum())
                     if not (s.area_bounds[0] * m_a <= total <= s.area_bounds[1] * m_a):
                         continue
-                    x0 = min(int(stats[k, cv2.CC_STAT_LEFT]) for k in combo)
-                    y0 = min(int(stats[k, cv2.CC_STAT_TOP]) for k in combo)
-                    x1 = max(int(stats[k, cv2.CC_STAT_LEFT] + stats[k, cv2.CC_STAT_WIDTH]) for k in combo)
-                    y1 = max(int(stats[k, cv2.CC_STAT_TOP] + stats[k, cv2.CC_STAT_HEIGHT]) for k in combo)
-                    side = max(x1 - x0, y1 - y0)
+                    box = box_of(combo)
+                    side = max(box[2] - box[0], box[3] - box[1])
                     if not (s.size_bounds[0] * m_s <= side <= s.size_bounds[1] * m_s):
                         continue
-                    box = (x0, y0, x1, y1)
                     if box in seen_boxes:
                         continue
                     seen_boxes.add(box)
-                    candidates.append((list(combo), box))
+                    candidates.append((list(combo), box, False))
         return candidates
 
-    def _match(self, labels: np.ndarray, combo: list[int], box: tuple[int, int, int, int]
-               ) -> tuple[float, float, float, np.ndarray, tuple[int, int]] | None:
-        """Least-MSE APT position of one candidate: (x, y, mse, its mask crop, crop origin)."""
+    def _match(self, labels: np.ndarray, combo: list[int], box: tuple[int, int, int, int],
+               merged: bool) -> list[tuple[float, float, float, np.ndarray, tuple[int, int]]]:
+        """APT minima of one candidate: [(x, y, mse, its mask crop, crop origin)].
+
+        A candidate of one OEM searches a small window around its box's centre
+        and gives at most one minimum; a merged blob searches its whole box and
+        gives every minimum at least ``m_s`` * 0.8 from a better one.
+        """
         s = self.settings
         half_k = self.kernels.shape[1] // 2
-        cx, cy = (box[0] + box[2]) // 2, (box[1] + box[3]) // 2
-        reach = half_k + s.search_px
         h, w = labels.shape
-        x0, y0 = max(cx - reach, 0), max(cy - reach, 0)
-        x1, y1 = min(cx + reach + 1, w), min(cy + reach + 1, h)
+        if merged:
+            sx0, sy0, sx1, sy1 = box[0], box[1], box[2], box[3]
+        else:
+            cx, cy = (box[0] + box[2]) // 2, (box[1] + box[3]) // 2
+            sx0, sy0, sx1, sy1 = cx - s.search_px, cy - s.search_px, cx + s.search_px + 1, cy + s.search_px + 1
+        x0, y0 = max(sx0 - half_k, 0), max(sy0 - half_k, 0)
+        x1, y1 = min(sx1 + half_k, w), min(sy1 + half_k, h)
         crop = np.isin(labels[y0:y1, x0:x1], combo).astype(np.float32)
+        wx0, wy0 = max(sx0 - x0, 0), max(sy0 - y0, 0)
+        wx1, wy1 = min(sx1 - x0, crop.shape[1]), min(sy1 - y0, crop.shape[0])
+        errors = np.full(crop.shape, np.inf, np.float32)
+        errors[wy0:wy1, wx0:wx1] = self._apt_errors(crop, (wx0, wy0, wx1, wy1))
+        window = errors[wy0:wy1, wx0:wx1].copy()
+        found = []
+        spacing = 0.8 * self.diameter_px
+        while window.size:
+            iy, ix = np.unravel_index(int(np.argmin(window)), window.shape)
+            best = float(window[iy, ix])
+            if best > s.t_apt_d:
+                break
+            ey, ex = iy + wy0, ix + wx0
+            dx = _parabola_offset(errors, ey, ex, axis=1)
+            dy = _parabola_offset(errors, ey, ex, axis=0)
+            found.append((ex + dx + x0, ey + dy + y0, best, crop, (x0, y0)))
+            if not merged:
+                break
+            yy, xx = np.ogrid[0:window.shape[0], 0:window.shape[1]]
+            window[(yy - iy) ** 2 + (xx - ix) ** 2 < spacing**2] = np.inf
+        return found
+
+    def _apt_errors(self, crop: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
+        """MSE between the template's APT vector and the crop's at each position of ``window``."""
+        half_k = self.kernels.shape[1] // 2
         padded = cv2.copyMakeBorder(crop, half_k, half_k, half_k, half_k, cv2.BORDER_CONSTANT, 0)
+        wx0, wy0, wx1, wy1 = window
+        positions = (wx1 - wx0) * (wy1 - wy0)
+        if positions <= 400:
+            # A small window: every patch against every ring at once (one matrix product).
+            size = self.kernels.shape[1]
+            patches = np.lib.stride_tricks.sliding_window_view(padded, (size, size))
+            patches = patches[wy0:wy1, wx0:wx1].reshape(positions, size * size)
+            rings = patches @ self.kernels.reshape(len(self.kernels), -1).T
+            errors = ((rings - self.template_apt) ** 2).mean(axis=1)
+            return errors.reshape(wy1 - wy0, wx1 - wx0).astype(np.float32)
         errors = np.zeros(crop.shape, np.float32)
         for k, kernel in enumerate(self.kernels):
             ring_mean = cv2.filter2D(padded, cv2.CV_32F, kernel, borderType=cv2.BORDER_CONSTANT)
-            ring_mean = ring_mean[half_k:half_k + crop.shape[0], half_k:half_k + crop.shape[1]]
-            errors += (ring_mean - self.template_apt[k]) ** 2
-        errors /= len(self.kernels)
-        # Search only around the box centre.
-        sx0, sy0 = max(cx - s.search_px - x0, 0), max(cy - s.search_px - y0, 0)
-        sx1, sy1 = min(cx + s.search_px + 1 - x0, crop.shape[1]), min(cy + s.search_px + 1 - y0, crop.shape[0])
-        window = errors[sy0:sy1, sx0:sx1]
-        if window.size == 0:
-            return None
-        iy, ix = np.unravel_index(int(np.argmin(window)), window.shape)
-        best = float(window[iy, ix])
-        if best > s.t_apt_d:
-            return None
-        ey, ex = iy + sy0, ix + sx0
-        dx = _parabola_offset(errors, ey, ex, axis=1)
-        dy = _parabola_offset(errors, ey, ex, axis=0)
-        return ex + dx + x0, ey + dy + y0, best, crop, (x0, y0)
+            errors += (ring_mean[half_k:half_k + crop.shape[0], half_k:half_k + crop.shape[1]]
+                       - self.template_apt[k]) ** 2
+        return errors[wy0:wy1, wx0:wx1] / len(self.kernels)
 
     def _refine_centre(self, crop: np.ndarray, origin: tuple[int, int], x: float, y: float
                        ) -> tuple[float, float]:
@@ -252,13 +299,10 @@ class OemDetector:
         binary = self.binarise(image)
         count, labels, stats, centroids = cv2.connectedComponentsWithStats(binary, connectivity=8)
         found: list[tuple[float, float, float, float]] = []
-        for combo, box in self._candidates(labels, stats, centroids):
-            matched = self._match(labels, combo, box)
-            if matched is None:
-                continue
-            x, y, mse, crop, origin = matched
-            x, y = self._refine_centre(crop, origin, x, y)
-            found.append((mse, x, y, self._orientation(crop, origin, x, y)))
+        for combo, box, merged in self._candidates(stats, centroids):
+            for x, y, mse, crop, origin in self._match(labels, combo, box, merged):
+                x, y = self._refine_centre(crop, origin, x, y)
+                found.append((mse, x, y, self._orientation(crop, origin, x, y)))
         found.sort()
         kept: list[tuple[float, float, float, float]] = []
         for mse, x, y, theta in found:

@@ -1,0 +1,109 @@
+"""The OEM detector on rendered frames it was not tuned on, touching and damaged OEMs included."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from analysis.detection import detection_scores, match_detections, summarise
+from hardware.simulated import SimulatedRig
+from scenarios import load_scenario
+from scenarios.oem_geometry import CogwheelGeometry
+from twin.perception.detection import OemDetector
+
+# Tuned on seeds 20-31 of paper-on-device; these were not looked at.
+UNSEEN_SEEDS = range(100, 110)
+
+
+def detector_for(scenario) -> OemDetector:
+    return OemDetector(CogwheelGeometry.from_config(scenario.oems), scenario.optics.pixel_size_um,
+                       bit_depth=scenario.optics.bit_depth)
+
+
+def gate_px(scenario) -> float:
+    return scenario.oems.outer_diameter_um / 2 / scenario.optics.pixel_size_um
+
+
+def score_frame(rig: SimulatedRig, detector: OemDetector, gate: float) -> dict:
+    image = rig.camera.snap().image
+    found = [d.as_dict() for d in detector.detect(image)]
+    return detection_scores(found, rig.frame_truth()["oems"], gate)
+
+
+@pytest.fixture(scope="module")
+def unseen_summary():
+    scenario = load_scenario("paper-on-device")
+    detector = detector_for(scenario)
+    frames = [score_frame(SimulatedRig(scenario, seed, clock_s=lambda: 0.0), detector,
+                          gate_px(scenario)) for seed in UNSEEN_SEEDS]
+    return summarise(frames)
+
+
+def test_recall_and_precision_on_unseen_frames(unseen_summary):
+    assert unseen_summary["oems"] == 60
+    assert unseen_summary["recall"] >= 98.0
+    assert unseen_summary["precision"] >= 98.0
+
+
+def test_pose_errors_on_unseen_frames(unseen_summary):
+    assert unseen_summary["median_position_error_px"] <= 2.0
+    assert unseen_summary["median_orientation_error_deg"] <= 5.0
+
+
+def _pairs_rig(damaged_share: float) -> tuple[SimulatedRig, object]:
+    """Touching pairs of OEMs (teeth against teeth) across the field, on a clean device."""
+    base = load_scenario("paper-on-device")
+    scenario = base.model_copy(update={
+        "physics": "kinematic",
+        "map": base.map.model_copy(update={"width_mm": 6.0, "height_mm": 6.0, "static_blobs": 0}),
+        "oems": base.oems.model_copy(update={"count": 12, "damaged_share": damaged_share}),
+        "areas": base.areas.model_copy(update={
+            "dropoff": base.areas.dropoff.model_copy(update={"center_mm": (0.5, 0.5)}),
+            "parking": base.areas.parking.model_copy(update={"center_mm": (5.0, 5.4)})}),
+    })
+    clock = [0.0]
+    rig = SimulatedRig(scenario, 4, clock_s=lambda: clock[0])
+    rig.stage.set_position_um(3000.0, 3000.0)
+    clock[0] = 60.0
+    rng = np.random.default_rng(12)
+    xy = []
+    for k in range(6):
+        centre = np.array([1900.0 + 1100 * (k % 3), 2300.0 + 1300 * (k // 3)])
+        angle = rng.uniform(0, np.pi)
+        offset = 100.5 * np.array([np.cos(angle), np.sin(angle)])  # 201 um apart: touching
+        xy += [centre - offset, centre + offset]
+    rig.world.oem_xy_um = np.array(xy)
+    rig.world.oem_theta_rad = rng.uniform(-np.pi, np.pi, 12)
+    return rig, scenario
+
+
+def test_touching_pairs_are_all_found():
+    rig, scenario = _pairs_rig(damaged_share=0.0)
+    scores = score_frame(rig, detector_for(scenario), gate_px(scenario))
+    assert scores["true_positives"] == 12 and scores["false_positives"] == 0
+    assert max(scores["position_errors_px"]) <= 2.0
+
+
+def test_touching_and_damaged_oems_are_found():
+    rig, scenario = _pairs_rig(damaged_share=0.5)
+    assert (rig.oem_damage[:, 1] > 0).sum() >= 3
+    scores = score_frame(rig, detector_for(scenario), gate_px(scenario))
+    assert scores["true_positives"] >= 11 and scores["false_positives"] == 0
+
+
+def test_a_frame_without_oems_gives_no_detections():
+    scenario = load_scenario("paper-on-device")
+    rig = SimulatedRig(scenario, 101, clock_s=lambda: 0.0)
+    rig.world.oem_xy_um = np.full((scenario.oems.count, 2), -5000.0)  # off the device
+    assert detector_for(scenario).detect(rig.camera.snap().image) == []
+
+
+def test_the_detector_refuses_a_colour_image():
+    scenario = load_scenario("paper-on-device")
+    with pytest.raises(ValueError, match="single-channel"):
+        detector_for(scenario).detect(np.zeros((64, 64, 3), np.uint16))
+
+
+def test_matching_is_one_to_one_within_the_gate():
+    pairs = match_detections(np.array([[0, 0], [10, 0], [100, 100]]), np.array([[1, 0], [9, 0]]), 5.0)
+    assert sorted(pairs) == [(0, 0), (1, 1)]
