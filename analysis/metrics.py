@@ -45,6 +45,7 @@ def table_one_metrics(record: dict[str, Any]) -> dict[str, Any]:
         "speed_of_oems_mm_s": round(speed, 9),
         "speed_per_oem_mm_s": round(speed / n, 9) if n else 0.0,
         "out_of_fov_confirmed": _out_of_fov_confirmed(oems),
+        "tracking_accuracy": (record.get("vision") or {}).get("tracking_accuracy"),
     }
 
 

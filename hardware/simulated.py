@@ -374,6 +374,20 @@ class SimulatedRig:
         return {"xy_um": [round(float(xy[0]), 3), round(float(xy[1]), 3)],
                 "in_camera": in_camera, "in_projector": bool(np.all(np.abs(rel) <= half))}
 
+    def oems_in_view(self, margin_px: float) -> dict[str, np.ndarray]:
+        """Truth of the OEMs whose centre the camera sees ``margin_px`` inside its frame:
+        ids, pixel centres (distorted), device positions (um), image directions (rad)."""
+        self.world.advance_to(self._clock_s())
+        o = self.optics
+        cam, axis = o.camera, o.axis_um()
+        xy, theta = self.world.oem_xy_um, self.world.oem_theta_rad
+        px = cam.device_to_pixel(xy, axis)
+        ids = np.flatnonzero(cam.near_sensor(xy, axis) & cam.in_frame(px, margin_px))
+        ahead = cam.device_to_pixel(xy[ids] + 10.0 * np.stack([np.cos(theta[ids]), np.sin(theta[ids])], axis=1), axis)
+        d = ahead - px[ids]
+        return {"ids": ids, "px": px[ids], "xy_um": xy[ids].copy(),
+                "theta_rad": np.arctan2(d[:, 1], d[:, 0])}
+
     def frame_truth(self) -> dict[str, object]:
         """What a frame snapped now shows, in camera pixels (distorted) and device um.
 

@@ -261,6 +261,18 @@ class ServoConfig(_Model):
         5.0, description="an OEM unseen this long where it should be visible is lost")
 
 
+class VisionConfig(_Model):
+    """Perception from camera frames (``perception = "vision"``, III-D, III-E)."""
+
+    reid_radius_um: PositiveFloat = Field(
+        400.0, description="APT re-identification looks this far for a lost OEM (III-E3)")
+    t_apt_r: PositiveFloat = Field(0.01, description="APT MSE below which two OEMs look alike")
+    oem_clear_margin_um: NonNegativeFloat = Field(
+        20.0, description="around a detected OEM the labeled map stays free (not an obstacle to itself)")
+    overexposed_share: Annotated[float, Field(gt=0, le=1)] = Field(
+        0.05, description="a lost OEM whose surroundings are this saturated is non-observable")
+
+
 class EngineConfig(_Model):
     tick_hz: PositiveFloat = Field(1000.0, description="every module period is a whole number of ticks")
     record_hz: PositiveFloat = 1.0
@@ -274,7 +286,7 @@ class Scenario(_Model):
     description: str = ""
     time_limit_s: PositiveFloat
     physics: Literal["kinematic", "dep"] = "kinematic"
-    perception: Literal["truth"] = "truth"
+    perception: Literal["truth", "vision"] = "truth"
     map: MapConfig
     optics: OpticsConfig = OpticsConfig()
     oems: OemConfig
@@ -287,6 +299,7 @@ class Scenario(_Model):
     failure: FailureConfig = FailureConfig()
     dep: DepConfig = DepConfig()
     servo: ServoConfig = ServoConfig()
+    vision: VisionConfig = VisionConfig()
     engine: EngineConfig = EngineConfig()
 
     @model_validator(mode="after")

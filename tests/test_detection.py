@@ -107,3 +107,16 @@ def test_the_detector_refuses_a_colour_image():
 def test_matching_is_one_to_one_within_the_gate():
     pairs = match_detections(np.array([[0, 0], [10, 0], [100, 100]]), np.array([[1, 0], [9, 0]]), 5.0)
     assert sorted(pairs) == [(0, 0), (1, 1)]
+
+
+@pytest.mark.parametrize("seed", [103, 107])
+def test_oems_are_found_when_half_the_frame_is_off_the_device(seed):
+    scenario = load_scenario("paper-on-device")
+    clock = [0.0]
+    rig = SimulatedRig(scenario, seed, clock_s=lambda: clock[0])
+    x0, y0, x1, y1 = rig.stage.get_limits_um()
+    rig.stage.set_position_um(x0 + 300.0, y1 - 300.0)  # the field hangs over a corner
+    clock[0] = 30.0
+    scores = score_frame(rig, detector_for(scenario), gate_px(scenario))
+    assert scores["true_positives"] + scores["false_negatives"] >= 1
+    assert scores["false_negatives"] == 0 and scores["false_positives"] == 0

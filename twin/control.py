@@ -19,12 +19,14 @@ from typing import Any
 
 import numpy as np
 
-from hardware.interfaces import FieldGenerator, PoseSensor, Projector, XYStage
+from hardware.interfaces import Camera, FieldGenerator, PoseSensor, Projector, XYStage
 from scenarios.schema import Scenario
+from twin.calibration import LoopCalibration
 from twin.engine import Scheduler
 from twin.mapping import LabeledMap
 from twin.planning.assignment import assign_targets
 from twin.planning.pathfinding import Discs, PathFinder
+from twin.perception.pipeline import Observation, VisionPerception
 from twin.planning.stage_motion import OperatingSpace, plan_stage
 from twin.registry import Movers, WanderDraws
 from twin.steering import kinematics_step
@@ -43,10 +45,14 @@ def stream(seed: int, *key: int) -> np.random.Generator:
 
 @dataclass
 class Devices:
+    """What the loop may touch. ``pose_sensor`` (ground truth) only with truth perception,
+    ``camera`` only with vision."""
+
     stage: XYStage
     projector: Projector
     field: FieldGenerator
-    pose_sensor: PoseSensor
+    pose_sensor: PoseSensor | None = None
+    camera: Camera | None = None
 
 
 class EventLog:
@@ -80,19 +86,48 @@ class Controller:
         self.stage_moves = 0
         self.trajectory_rows: list[tuple[float, int, float, float, float]] = []
         self.end_s: float | None = None
+        self.tasks: list[OemTask] = []
+        self.vision_score: Any = None  # set by the composition layer to score vision runs
         self._initialise()
 
     # ------------------------------------------------------------------ init (III-I1)
     def _initialise(self) -> None:
         sc = self.scenario
-        obstacles, resolution = self.devices.pose_sensor.device_obstacles()
-        self.map = LabeledMap.from_obstacles(obstacles, resolution)
-        oem_xy, oem_theta, seen = self.devices.pose_sensor.oem_poses_um()
-        self.oem_xy = oem_xy.copy()
-        self.oem_seen = seen.copy()
-        self.surveyed = bool(seen.all())
         self.oem_radius_um = sc.oems.outer_diameter_um / 2
         self.clearance_radius_um = sc.oems.clearance_radius_um
+        self.calibration = LoopCalibration.nominal(sc)
+        self.camera_field_um = self.calibration.field_um()
+        self.ready = False
+        self.vision: VisionPerception | None = None
+        self.perception_listeners: list[Callable[[float, Observation, np.ndarray, np.ndarray], None]] = []
+        if sc.perception == "vision":
+            if self.devices.camera is None:
+                raise ValueError("vision perception needs a camera")
+            self.vision = VisionPerception(sc, self.calibration, self.devices.camera,
+                                           self.devices.stage.get_limits_um())
+            self.surveyed = False  # the stage process builds M and finds the OEMs first
+            self.scheduler.paused = True
+            return
+        if self.devices.pose_sensor is None:
+            raise ValueError("truth perception needs the simulated pose sensor")
+        obstacles, resolution = self.devices.pose_sensor.device_obstacles()
+        oem_xy, oem_theta, seen = self.devices.pose_sensor.oem_poses_um()
+        self._prepare(LabeledMap.from_obstacles(obstacles, resolution), oem_xy, oem_theta, seen)
+        if self.surveyed:
+            self._assign_initial_targets(0.0)
+            self.devices.field.set_output(True)
+        else:  # the stage process surveys the device first (III-I1), every module paused
+            self.scheduler.paused = True
+
+    def _prepare(self, labeled_map: LabeledMap, oem_xy: np.ndarray, oem_theta: np.ndarray,
+                 seen: np.ndarray) -> None:
+        """Everything that needs M and the OEMs' poses: roadmap, targets, obstacles, movers."""
+        sc = self.scenario
+        self.map = labeled_map
+        resolution = labeled_map.resolution_um
+        self.oem_xy = np.asarray(oem_xy, float).copy()
+        self.oem_seen = np.asarray(seen, bool).copy()
+        self.surveyed = bool(self.oem_seen.all())
         self.pathfinder = PathFinder(self.map.clearance_um, resolution, self.clearance_radius_um,
                                      sc.pathfinding.roadmap_milestones,
                                      sc.pathfinding.connect_neighbours,
@@ -136,10 +171,9 @@ class Controller:
                                   len(self.movers.pos), self.movers.n_oems)
         optics = sc.optics
         pattern_radius = sc.oems.pattern_diameter_um / 2
-        self.camera_field_um = (optics.camera_field_width_um, optics.camera_field_height_um)
         self.space = OperatingSpace(optics.projector_field_width_um / 2 - pattern_radius,
                                     optics.projector_field_height_um / 2 - pattern_radius)
-        self.stage_xy = np.asarray(self.devices.stage.get_position_um(), float)
+        self.stage_xy = self._axis_now()
         self.box = self.space.box(self.stage_xy)
         dmd = self.devices.projector.get_resolution_px()
         self.dmd_centre = (np.array(dmd, float) - 1.0) / 2  # the DMD's optical centre
@@ -151,11 +185,19 @@ class Controller:
         self.last_inside_s = np.zeros(len(oem_xy))
         self.last_seen_s = np.zeros(len(oem_xy))
         self.servo_restarts = 0
-        if self.surveyed:
-            self._assign_initial_targets(0.0)
-            self.devices.field.set_output(True)
-        else:  # the stage process surveys the device first (III-I1), every module paused
-            self.scheduler.paused = True
+        self.ready = True
+
+    def _axis_now(self) -> np.ndarray:
+        """The optical axis on the map, from the stage's odometry through the calibration."""
+        return self.calibration.axis_um(np.asarray(self.devices.stage.get_position_um(), float))
+
+    def _move_stage_to(self, axis_um: np.ndarray) -> float:
+        """Start a stage move that brings the optical axis to ``axis_um`` (map); returns its duration."""
+        odometry = np.linalg.solve(self.calibration.stage_scale * _rotation(self.calibration.stage_theta_rad),
+                                   np.asarray(axis_um, float))
+        x0, y0, x1, y1 = self.devices.stage.get_limits_um()
+        return self.devices.stage.set_position_um(float(np.clip(odometry[0], x0, x1)),
+                                                  float(np.clip(odometry[1], y0, y1)))
 
     def _assign_initial_targets(self, now_s: float) -> None:
         """OR-Tools assignment on path lengths (III-F2), then the first destinations."""
@@ -244,7 +286,42 @@ class Controller:
         ``servo.lost_after_s`` while its last pose lies inside the camera field,
         one radius from its edges, has left the field untrapped: ``oem_out_of_fov``.
         """
+        if self.vision is not None:
+            return self._vision_step(now_s)
+        assert self.devices.pose_sensor is not None
         xy, theta, seen = self.devices.pose_sensor.oem_poses_um()
+        return self._observation_update(now_s, xy, theta, seen, lambda i: "oem_out_of_fov")
+
+    def _vision_step(self, now_s: float) -> Callable[[], None]:
+        """Grab, detect, track, stitch (III-D, III-E); OEM i is track i of the tracker."""
+        assert self.vision is not None
+        observation = self.vision.observe(np.asarray(self.devices.stage.get_position_um(), float))
+        matched, _new = self.vision.tracker.update(observation.xy_um, observation.theta_rad,
+                                                   observation.apt, now_s)
+        n = len(self.oem_xy)
+        xy, theta = self.oem_xy.copy(), self.movers.theta[:n].copy()
+        seen = np.zeros(n, bool)
+        for track, detection in matched.items():
+            if track < n:
+                xy[track] = observation.xy_um[detection]
+                theta[track] = observation.theta_rad[detection]
+                seen[track] = True
+        window = self.vision.stitch(observation)
+        self.vision.stitcher.update_clearance(self.map.clearance_um, window,
+                                              margin_um=4 * self.clearance_radius_um)
+        for listener in self.perception_listeners:
+            listener(now_s, observation, xy, seen)
+        share = self.scenario.vision.overexposed_share
+
+        def cause(i: int) -> str:
+            glare = self.vision.overexposed_share(observation, self.oem_xy[i]) if self.vision else 0.0
+            return "non_observable_oem" if glare >= share else "oem_out_of_fov"
+
+        return self._observation_update(now_s, xy, theta, seen, cause)
+
+    def _observation_update(self, now_s: float, xy: np.ndarray, theta: np.ndarray, seen: np.ndarray,
+                            lost_cause: Callable[[int], str]) -> Callable[[], None]:
+        """The update of one observation: poses, visual servoing, lost OEMs."""
 
         def apply() -> None:
             m = self.movers
@@ -267,7 +344,7 @@ class Controller:
                 in_view = bool(np.all(np.abs(self.oem_xy[i] - self.stage_xy) <= half))
                 if (task.active and in_view
                         and now_s - self.last_seen_s[i] > self.scenario.servo.lost_after_s):
-                    self._fail(i, "oem_out_of_fov", now_s)
+                    self._fail(i, lost_cause(i), now_s)
 
         return apply
 
@@ -400,6 +477,8 @@ class Controller:
         self.devices.projector.show_patterns_px(uv, m.theta[: m.n_oems][lit], self.pattern_radius_px)
 
     def record_step(self, now_s: float) -> None:
+        if not self.ready:
+            return None
         t = round(now_s, 6)
         for i in range(self.movers.n_oems):
             x, y = self.oem_xy[i]
@@ -416,9 +495,11 @@ class Controller:
         sc = self.scenario
         period_s = 1.0 / sc.modules.stage_planning.rate_hz
         timing = self.scheduler.timings["stage_planning"]
-        speeds = np.full(self.movers.n_oems, sc.oems.max_speed_mm_s * 1e3)
-        if not self.surveyed:
+        if self.vision is not None:
+            yield from self._vision_survey()
+        elif not self.surveyed:
             yield from self._survey()
+        speeds = np.full(self.movers.n_oems, sc.oems.max_speed_mm_s * 1e3)
         k = 0
         while True:
             started = time.perf_counter()  # wall time feeds timing.json only
@@ -445,12 +526,12 @@ class Controller:
                 self.scheduler.paused = True
                 self.devices.field.set_output(False)
                 self.devices.projector.show_patterns_px(np.zeros((0, 2)), np.zeros(0), 0.0)
-                duration = self.devices.stage.set_position_um(float(target[0]), float(target[1]))
+                duration = self._move_stage_to(target)
                 self.movers.vel[: self.movers.n_oems] = 0.0
                 yield self.scheduler.wait(duration, priority=0)
                 while self.devices.stage.is_busy():
                     yield self.scheduler.wait(1.0 / self.scheduler.tick_hz, priority=0)
-                self.stage_xy = np.asarray(self.devices.stage.get_position_um(), float)
+                self.stage_xy = self._axis_now()
                 self.box = self.space.box(self.stage_xy)
                 self.devices.field.set_output(True)
                 self.scheduler.paused = False
@@ -480,6 +561,7 @@ class Controller:
                 yield self.scheduler.wait(duration, priority=0)
                 while self.devices.stage.is_busy():
                     yield self.scheduler.wait(1.0 / self.scheduler.tick_hz, priority=0)
+                assert self.devices.pose_sensor is not None
                 xy, _theta, seen = self.devices.pose_sensor.oem_poses_um()
                 fresh = seen & ~seen_ever
                 self.oem_xy[fresh] = xy[fresh]
@@ -488,11 +570,64 @@ class Controller:
             missing = np.flatnonzero(~seen_ever).tolist()
             raise RuntimeError(f"the initial survey did not find OEMs {missing}")
         self.movers.pos[: self.movers.n_oems] = self.oem_xy
-        self.stage_xy = np.asarray(self.devices.stage.get_position_um(), float)
+        self.stage_xy = self._axis_now()
         self.box = self.space.box(self.stage_xy)
         self.last_seen_s[:] = self.scheduler.now_s()
         self.surveyed = True
         self._assign_initial_targets(self.scheduler.now_s())
+        self.devices.field.set_output(True)
+        self.scheduler.paused = False
+
+    def _survey_tiles(self) -> list[tuple[float, float]]:
+        """Stage odometry positions whose camera fields tile the stage's reach (overlapping)."""
+        x0, y0, x1, y1 = self.devices.stage.get_limits_um()
+        half_w, half_h = self.camera_field_um[0] / 2, self.camera_field_um[1] / 2
+        xs = np.linspace(x0 + half_w, x1 - half_w, max(int(np.ceil((x1 - x0) / (1.8 * half_w))), 1))
+        ys = np.linspace(y0 + half_h, y1 - half_h, max(int(np.ceil((y1 - y0) / (1.8 * half_h))), 1))
+        if x1 - x0 <= 2 * half_w:
+            xs = np.array([(x0 + x1) / 2])
+        if y1 - y0 <= 2 * half_h:
+            ys = np.array([(y0 + y1) / 2])
+        # Serpentine order: short stage moves.
+        return [(float(x), float(y)) for row, y in enumerate(ys)
+                for x in (xs if row % 2 == 0 else xs[::-1])]
+
+    def _vision_survey(self) -> Generator[Any, Any, None]:
+        """Initialisation with vision (III-D, III-I1): tile the device, stitch M, find the OEMs.
+
+        Field off throughout; OEMs found in several tiles are merged (closer than m_s / 2).
+        Then the roadmap, targets and first assignment, as with ground truth.
+        """
+        assert self.vision is not None
+        found_xy: list[np.ndarray] = []
+        found_theta: list[float] = []
+        found_apt: list[np.ndarray] = []
+        for x, y in self._survey_tiles():
+            duration = self.devices.stage.set_position_um(x, y)
+            yield self.scheduler.wait(duration, priority=0)
+            while self.devices.stage.is_busy():
+                yield self.scheduler.wait(1.0 / self.scheduler.tick_hz, priority=0)
+            observation = self.vision.observe(np.array([x, y]))
+            self.vision.stitch(observation)
+            for k in range(len(observation.xy_um)):
+                p = observation.xy_um[k]
+                if all(np.hypot(*(p - q)) >= self.oem_radius_um for q in found_xy):
+                    found_xy.append(p)
+                    found_theta.append(float(observation.theta_rad[k]))
+                    found_apt.append(observation.apt[k])
+        if not found_xy:
+            raise RuntimeError("the initial survey found no OEM")
+        now = self.scheduler.now_s()
+        xy = np.array(found_xy)
+        for k in range(len(xy)):
+            self.vision.tracker.add(xy[k], found_theta[k], found_apt[k], now)
+        stitcher = self.vision.stitcher
+        self._prepare(LabeledMap(stitcher.obstacles.astype(bool), stitcher.resolution_um,
+                                 stitcher.clearance_um()), xy, np.array(found_theta),
+                      np.ones(len(xy), bool))
+        self.events.add(now, "survey", oems_found=len(xy))
+        self.last_seen_s[:] = now
+        self._assign_initial_targets(now)
         self.devices.field.set_output(True)
         self.scheduler.paused = False
 
@@ -519,6 +654,11 @@ class Controller:
                            end_s)
         if self.end_s is None:
             self.end_s = end_s
+
+
+def _rotation(theta_rad: float) -> np.ndarray:
+    c, s = np.cos(theta_rad), np.sin(theta_rad)
+    return np.array([[c, -s], [s, c]])
 
 
 @dataclass

@@ -10,6 +10,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from analysis.metrics import table_one_metrics
 from hardware.simulated import SimulatedRig
 from scenarios import Scenario, scenario_sha256
@@ -30,6 +32,60 @@ def _versions() -> dict[str, str]:
     return found
 
 
+class VisionScore:
+    """The loop's vision scored against the rig's truth, once per perception cycle.
+
+    Detection: the cycle's detections against the OEMs that the camera truly
+    sees (analysis.detection). Tracking accuracy (Table I's "OEM tracking"):
+    the share of OEM-frames, over OEMs whose centre lies at least one OEM
+    radius inside the frame, in which the loop's OEM of that identity was
+    observed within m_s / 2 of the true position. Identities are tied once, at
+    the first cycle, by least-total-distance matching of the loop's OEMs to the
+    true ones. Positions compare map and device frames, the same under the
+    nominal calibration that the loop uses until issue 5.
+    """
+
+    def __init__(self, rig: SimulatedRig, oem_radius_um: float, pixel_size_um: float) -> None:
+        self.rig = rig
+        self.radius_um = oem_radius_um
+        self.radius_px = oem_radius_um / pixel_size_um
+        self.frames: list[dict[str, Any]] = []
+        self.hits = 0
+        self.oem_frames = 0
+        self.identity: dict[int, int] | None = None  # truth id -> loop OEM
+
+    def __call__(self, now_s: float, observation: Any, loop_xy: np.ndarray, loop_seen: np.ndarray
+                 ) -> None:
+        from analysis.detection import detection_scores, match_detections
+
+        view = self.rig.oems_in_view(margin_px=0.0)
+        truth = [{"x_px": float(p[0]), "y_px": float(p[1]), "theta_rad": float(t)}
+                 for p, t in zip(view["px"], view["theta_rad"])]
+        found = [d.as_dict() for d in observation.detections]
+        self.frames.append(detection_scores(found, truth, self.radius_px))
+        if self.identity is None:
+            all_truth = np.asarray(self.rig.world.oem_xy_um)
+            pairs = match_detections(loop_xy, all_truth, 2 * self.radius_um)
+            self.identity = {t: k for k, t in pairs}
+        inner = self.rig.oems_in_view(margin_px=self.radius_px)
+        for truth_id, xy in zip(inner["ids"], inner["xy_um"]):
+            self.oem_frames += 1
+            k = self.identity.get(int(truth_id))
+            if k is not None and loop_seen[k] and np.hypot(*(loop_xy[k] - xy)) <= self.radius_um:
+                self.hits += 1
+
+    def summary(self) -> dict[str, Any]:
+        from analysis.detection import summarise
+
+        scores = summarise(self.frames) if self.frames else {}
+        return {
+            "cycles": len(self.frames),
+            "tracking_accuracy": round(100.0 * self.hits / self.oem_frames, 6) if self.oem_frames else None,
+            "oem_frames": self.oem_frames,
+            **{k: (round(v, 6) if isinstance(v, float) and np.isfinite(v) else v) for k, v in scores.items()},
+        }
+
+
 def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bool = False
              ) -> tuple[Scheduler, SimulatedRig, Controller, dict[int, dict[str, Any]]]:
     """The scheduler, the simulated rig and the control loop of one run, wired together.
@@ -39,7 +95,11 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
     """
     scheduler = Scheduler(tick_hz=scenario.engine.tick_hz, realtime=realtime)
     rig = SimulatedRig(scenario, seed, clock_s=scheduler.now_s)
-    devices = Devices(rig.stage, rig.projector, rig.field, rig.pose_sensor)
+    vision = scenario.perception == "vision"
+    # The loop gets the ground-truth sensor only when the scenario asks for it.
+    devices = Devices(rig.stage, rig.projector, rig.field,
+                      pose_sensor=None if vision else rig.pose_sensor,
+                      camera=rig.camera if vision else None)
     failure_truth: dict[int, dict[str, Any]] = {}
 
     def score_failure(row: dict[str, Any]) -> None:
@@ -48,6 +108,10 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
 
     controller = Controller(scenario, seed, devices, scheduler, progress=progress,
                             event_listeners=[score_failure])
+    if vision:
+        controller.vision_score = VisionScore(rig, scenario.oems.outer_diameter_um / 2,
+                                              scenario.optics.pixel_size_um)
+        controller.perception_listeners.append(controller.vision_score)
     controller.attach()
     return scheduler, rig, controller, failure_truth
 
@@ -128,5 +192,8 @@ def _result(scenario: Scenario, seed: int, controller: Controller, rig: Simulate
         "physics": scenario.physics,
         "perception": scenario.perception,
     }
+    score = getattr(controller, "vision_score", None)
+    if score is not None:
+        record["vision"] = score.summary()
     record["metrics"] = table_one_metrics(record)
     return record

@@ -6,7 +6,7 @@ frame it was given (distorted, as the camera sees them).
 
 1. Pre-detection: bilateral filter, adaptive threshold against a Gaussian
    local mean (OpenCV's stack blur) of the frame clipped just above its
-   median brightness (so that glare does not darken its surroundings),
+   background brightness (so that glare does not darken its surroundings),
    morphological opening; connected
    components far smaller or larger than an OEM's body area ``m_a`` are
    removed. The remaining blobs form clusters (a blob joins a cluster when its
@@ -72,6 +72,7 @@ class Detection:
     y_px: float
     theta_rad: float
     score: float  # APT mean-squared error: 0 is a perfect match
+    apt: tuple[float, ...] = ()  # the APT vector at the found centre (for re-identification)
 
     def as_dict(self) -> dict[str, float]:
         return {"x_px": round(self.x_px, 3), "y_px": round(self.y_px, 3),
@@ -135,7 +136,12 @@ class OemDetector:
                                      s.bilateral_diameter_px)
         # Glare (scratches) would raise the local mean around it and merge its
         # surroundings into blobs: clip brightness just above the background first.
-        ceiling = int(np.median(smooth[::8, ::8])) + 2 * int(s.threshold_offset_level)
+        # The background is the bright mode: the 90th percentile of the unsaturated pixels
+        # (a frame may be half dark outside the device; glare is a small share).
+        sample = smooth[::8, ::8]
+        sample = sample[sample < 250]
+        background = int(np.percentile(sample, 90)) if sample.size else 255
+        ceiling = background + 2 * int(s.threshold_offset_level)
         local_mean = cv2.stackBlur(np.minimum(smooth, np.uint8(min(ceiling, 255))),
                                    (self.block_px, self.block_px))
         dark = cv2.compare(cv2.add(smooth, int(s.threshold_offset_level)), local_mean, cv2.CMP_LT)
@@ -273,7 +279,7 @@ class OemDetector:
         design = np.column_stack([2 * tips[:, 0], 2 * tips[:, 1], np.ones(len(tips))])
         target = (tips**2).sum(axis=1)
         (a, b, _c), *_ = np.linalg.lstsq(design, target, rcond=None)
-        if np.hypot(a - x, b - y) > self.settings.search_px:
+        if not (np.isfinite(a) and np.isfinite(b)) or np.hypot(a - x, b - y) > self.settings.search_px:
             return x, y
         return float(a), float(b)
 
@@ -302,15 +308,26 @@ class OemDetector:
         for combo, box, merged in self._candidates(stats, centroids):
             for x, y, mse, crop, origin in self._match(labels, combo, box, merged):
                 x, y = self._refine_centre(crop, origin, x, y)
-                found.append((mse, x, y, self._orientation(crop, origin, x, y)))
-        found.sort()
-        kept: list[tuple[float, float, float, float]] = []
-        for mse, x, y, theta in found:
-            if all(np.hypot(x - kx, y - ky) >= self.diameter_px / 2 for _, kx, ky, _ in kept):
-                kept.append((mse, x, y, theta))
+                apt = self._apt_at(crop, origin, x, y)
+                found.append((mse, x, y, self._orientation(crop, origin, x, y), apt))
+        found.sort(key=lambda row: row[:4])
+        kept: list[tuple[float, float, float, float, tuple[float, ...]]] = []
+        for mse, x, y, theta, apt in found:
+            if all(np.hypot(x - k[1], y - k[2]) >= self.diameter_px / 2 for k in kept):
+                kept.append((mse, x, y, theta, apt))
         scale = self.settings.scale
-        return [Detection((x + 0.5) / scale - 0.5, (y + 0.5) / scale - 0.5, theta, mse)
-                for mse, x, y, theta in kept]
+        return [Detection((x + 0.5) / scale - 0.5, (y + 0.5) / scale - 0.5, theta, mse, apt)
+                for mse, x, y, theta, apt in kept]
+
+    def _apt_at(self, crop: np.ndarray, origin: tuple[int, int], x: float, y: float
+                ) -> tuple[float, ...]:
+        half = self.kernels.shape[1] // 2
+        padded = cv2.copyMakeBorder(crop, half, half, half, half, cv2.BORDER_CONSTANT, 0)
+        cx, cy = int(round(x - origin[0])) + half, int(round(y - origin[1])) + half
+        window = padded[cy - half:cy + half + 1, cx - half:cx + half + 1]
+        if window.shape != self.kernels.shape[1:]:
+            return tuple(float(v) for v in self.template_apt)
+        return tuple(float(v) for v in (self.kernels * window[None]).sum(axis=(1, 2)))
 
 
 def _parabola_offset(values: np.ndarray, row: int, col: int, axis: int) -> float:
@@ -323,6 +340,8 @@ def _parabola_offset(values: np.ndarray, row: int, col: int, axis: int) -> float
         if row == 0 or row == values.shape[0] - 1:
             return 0.0
         a, b, c = values[row - 1, col], values[row, col], values[row + 1, col]
+    if not (np.isfinite(a) and np.isfinite(c)):  # the edge of the searched window
+        return 0.0
     curvature = a - 2 * b + c
     if curvature <= 0:
         return 0.0

@@ -1,0 +1,37 @@
+"""Image labeling (III-E1): a binary obstacle image of a brightfield frame, at the map's scale.
+
+Bilateral filter, Laplacian, threshold of the gradient magnitude, morphological
+opening to drop small components. Works at ``scale`` of the camera resolution
+(1/4: the labeled map's resolution, III-E).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class LabelingSettings:
+    scale: float = 0.25
+    bilateral_diameter_px: int = 5
+    bilateral_sigma_level: float = 25.0
+    gradient_threshold_level: float = 10.0
+    opening_px: int = 2
+
+
+def label_obstacles(image: np.ndarray, bit_depth: int, settings: LabelingSettings | None = None
+                    ) -> np.ndarray:
+    """uint8 0/1 obstacle image at ``settings.scale`` of ``image`` (distorted, as observed)."""
+    s = settings or LabelingSettings()
+    small = cv2.resize(image, None, fx=s.scale, fy=s.scale, interpolation=cv2.INTER_AREA)
+    if small.dtype != np.uint8:
+        small = cv2.convertScaleAbs(small, alpha=255.0 / (2**bit_depth - 1))
+    smooth = cv2.bilateralFilter(small, s.bilateral_diameter_px, s.bilateral_sigma_level,
+                                 s.bilateral_diameter_px)
+    gradient = cv2.convertScaleAbs(cv2.Laplacian(smooth, cv2.CV_16S, ksize=3))
+    binary = (gradient >= s.gradient_threshold_level).astype(np.uint8)
+    kernel = np.ones((s.opening_px, s.opening_px), np.uint8)
+    return cv2.morphologyEx(binary, cv2.MORPH_OPEN, kernel)

@@ -1,0 +1,82 @@
+"""One perception cycle with vision (III-I2): grab, detect, place on the map, track, label, stitch.
+
+Undistortion is applied where it is needed, not to the whole frame: detected
+centres are undistorted as points, and the labeled frame (at 1/4 scale) is
+undistorted as it is stitched into the map (each map pixel samples its
+observed pixel). Both give what detection and labeling on an undistorted
+frame would give, for a fraction of the cost of remapping 2048 x 2048 pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hardware.interfaces import Camera, Frame
+from scenarios.oem_geometry import CogwheelGeometry
+from scenarios.schema import Scenario
+from twin.calibration import LoopCalibration
+from twin.perception.detection import Detection, OemDetector
+from twin.perception.labeling import LabelingSettings, label_obstacles
+from twin.perception.slam import MapStitcher
+from twin.perception.tracking import Tracker
+
+
+@dataclass
+class Observation:
+    frame: Frame
+    axis_um: np.ndarray
+    detections: list[Detection]
+    xy_um: np.ndarray  # (k, 2) detected centres on the map
+    theta_rad: np.ndarray  # (k,) on the map
+    apt: np.ndarray  # (k, rings)
+    labeled: np.ndarray  # uint8 0/1 obstacles of the frame at the map's scale
+
+
+class VisionPerception:
+    def __init__(self, scenario: Scenario, calibration: LoopCalibration, camera: Camera,
+                 extent_um: tuple[float, float, float, float]) -> None:
+        self.scenario = scenario
+        self.calibration = calibration
+        self.camera = camera
+        self.bit_depth = camera.get_bit_depth()
+        geometry = CogwheelGeometry.from_config(scenario.oems)
+        self.detector = OemDetector(geometry, calibration.pixel_size_um, bit_depth=self.bit_depth)
+        self.labeling = LabelingSettings()
+        self.stitcher = MapStitcher(calibration, extent_um, self.labeling.scale)
+        v = scenario.vision
+        radius = scenario.oems.outer_diameter_um / 2
+        self.tracker = Tracker(match_radius_um=radius, reid_radius_um=v.reid_radius_um,
+                               t_apt_r=v.t_apt_r)
+        self.clear_radius_um = radius + v.oem_clear_margin_um
+
+    def observe(self, odometry_um: np.ndarray) -> Observation:
+        frame = self.camera.snap()
+        axis = self.calibration.axis_um(odometry_um)
+        detections = self.detector.detect(frame.image)
+        uv = np.array([[d.x_px, d.y_px] for d in detections]).reshape(-1, 2)
+        xy = self.calibration.pixels_to_map_um(uv, axis)
+        theta = np.array([d.theta_rad for d in detections]) + self.calibration.camera_rotation_rad
+        rings = self.detector.settings.rings
+        apt = np.array([d.apt for d in detections], float).reshape(len(detections), rings)
+        labeled = label_obstacles(frame.image, self.bit_depth, self.labeling)
+        return Observation(frame, axis, detections, xy, theta, apt, labeled)
+
+    def stitch(self, observation: Observation) -> tuple[int, int, int, int]:
+        """Write the observation's labeled frame into M; its OEMs are not obstacles."""
+        return self.stitcher.integrate(observation.labeled, observation.axis_um, observation.xy_um,
+                                       self.clear_radius_um)
+
+    def overexposed_share(self, observation: Observation, xy_um: np.ndarray) -> float:
+        """The share of saturated pixels in an OEM-sized disc around a map point in the frame."""
+        uv = self.calibration.map_to_pixels(np.asarray(xy_um, float)[None, :], observation.axis_um)[0]
+        image = observation.frame.image
+        radius = self.scenario.oems.outer_diameter_um / 2 / self.calibration.pixel_size_um
+        h, w = image.shape
+        x0, x1 = int(max(uv[0] - radius, 0)), int(min(uv[0] + radius + 1, w))
+        y0, y1 = int(max(uv[1] - radius, 0)), int(min(uv[1] + radius + 1, h))
+        if x1 <= x0 or y1 <= y0:
+            return 0.0
+        patch = image[y0:y1, x0:x1]
+        return float((patch >= 2**self.bit_depth - 1).mean())

@@ -1,0 +1,109 @@
+"""SLAM by stage odometry (III-D): labeled frames stitched into the map M.
+
+The map origin is tied to the stage's and the camera's frames through the
+loop's calibration (``twin.calibration``): each frame is placed on the map by
+the stage odometry through A (``stage_to_map``) and undistorted by sampling:
+every map pixel under the camera field looks up its observed pixel. The map
+has the labeled frame's resolution (1/4 of the camera's, III-E) and covers the
+stage's reachable area.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from twin.calibration import LoopCalibration
+
+
+class MapStitcher:
+    def __init__(self, calibration: LoopCalibration, extent_um: tuple[float, float, float, float],
+                 label_scale: float) -> None:
+        self.calibration = calibration
+        self.label_scale = label_scale
+        self.resolution_um = calibration.pixel_size_um / label_scale
+        x0, y0, x1, y1 = extent_um
+        if not (x1 > x0 and y1 > y0):
+            raise ValueError(f"the map extent {extent_um} is empty")
+        self.origin_um = np.array([x0, y0], float)
+        cols = int(np.ceil((x1 - x0) / self.resolution_um))
+        rows = int(np.ceil((y1 - y0) / self.resolution_um))
+        self.obstacles = np.zeros((rows, cols), np.uint8)
+        self.observed = np.zeros((rows, cols), bool)
+        self._grid_axis: tuple[float, float] | None = None
+        self._grid: tuple[tuple[int, int, int, int], np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _sampling(self, axis_um: np.ndarray) -> tuple[tuple[int, int, int, int], np.ndarray,
+                                                        np.ndarray, np.ndarray]:
+        """Map window under the field, and for its pixels the labeled frame's pixel (cached)."""
+        key = (float(axis_um[0]), float(axis_um[1]))
+        if self._grid is not None and self._grid_axis == key:
+            return self._grid
+        half = np.array(self.calibration.field_um()) * 0.75  # the field, rotation and distortion
+        lo = np.floor((axis_um - half - self.origin_um) / self.resolution_um).astype(int)
+        hi = np.ceil((axis_um + half - self.origin_um) / self.resolution_um).astype(int)
+        rows, cols = self.obstacles.shape
+        c0, r0 = max(lo[0], 0), max(lo[1], 0)
+        c1, r1 = min(hi[0], cols), min(hi[1], rows)
+        if c1 <= c0 or r1 <= r0:
+            empty = np.zeros((0, 0), np.float32)
+            self._grid = ((0, 0, 0, 0), empty, empty, np.zeros((0, 0), bool))
+        else:
+            cc, rr = np.meshgrid(np.arange(c0, c1), np.arange(r0, r1))
+            points = np.column_stack([(cc.ravel() + 0.5) * self.resolution_um,
+                                      (rr.ravel() + 0.5) * self.resolution_um]) + self.origin_um
+            uv = self.calibration.map_to_pixels(points, axis_um)
+            width, height = self.calibration.sensor_px
+            inside = ((uv[:, 0] >= 0) & (uv[:, 0] <= width - 1) & (uv[:, 1] >= 0)
+                      & (uv[:, 1] <= height - 1))
+            scaled = (uv + 0.5) * self.label_scale - 0.5
+            shape = (r1 - r0, c1 - c0)
+            self._grid = ((r0, c0, r1, c1), scaled[:, 0].reshape(shape).astype(np.float32),
+                          scaled[:, 1].reshape(shape).astype(np.float32), inside.reshape(shape))
+        self._grid_axis = key
+        return self._grid
+
+    def integrate(self, labeled: np.ndarray, axis_um: np.ndarray,
+                  clear_xy_um: np.ndarray, clear_radius_um: float) -> tuple[int, int, int, int]:
+        """Write a labeled frame into M; discs at ``clear_xy_um`` (the OEMs seen) stay free.
+
+        Returns the updated window (r0, c0, r1, c1) in map pixels.
+        """
+        window, map_x, map_y, inside = self._sampling(np.asarray(axis_um, float))
+        r0, c0, r1, c1 = window
+        if r1 <= r0:
+            return window
+        sampled = cv2.remap(labeled, map_x, map_y, cv2.INTER_NEAREST,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        for xy in np.asarray(clear_xy_um, float).reshape(-1, 2):
+            centre = (xy - self.origin_um) / self.resolution_um - [c0, r0]
+            cv2.circle(sampled, (int(round(centre[0])), int(round(centre[1]))),
+                       int(np.ceil(clear_radius_um / self.resolution_um)), 0, -1)
+        view = self.obstacles[r0:r1, c0:c1]
+        view[inside] = sampled[inside]
+        self.observed[r0:r1, c0:c1] |= inside
+        return window
+
+    def clearance_um(self) -> np.ndarray:
+        """Distance (um) to the nearest obstacle over the whole map, float32."""
+        free = np.ascontiguousarray((self.obstacles == 0).astype(np.uint8))
+        return cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * np.float32(
+            self.resolution_um)
+
+    def update_clearance(self, clearance_um: np.ndarray, window: tuple[int, int, int, int],
+                         margin_um: float) -> None:
+        """Recompute ``clearance_um`` in place around ``window``: exact up to ``margin_um``."""
+        r0, c0, r1, c1 = window
+        if r1 <= r0:
+            return
+        m = int(np.ceil(margin_um / self.resolution_um))
+        rows, cols = self.obstacles.shape
+        a0, b0, a1, b1 = max(r0 - m, 0), max(c0 - m, 0), min(r1 + m, rows), min(c1 + m, cols)
+        free = np.ascontiguousarray((self.obstacles[a0:a1, b0:b1] == 0).astype(np.uint8))
+        local = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * np.float32(
+            self.resolution_um)
+        # Inside the window the local transform is exact up to the margin; beyond it, keep the
+        # larger of the old and new value capped at the margin.
+        inner = local[r0 - a0:r1 - a0, c0 - b0:c1 - b0]
+        old = clearance_um[r0:r1, c0:c1]
+        clearance_um[r0:r1, c0:c1] = np.where(inner < margin_um, inner, np.maximum(old, inner))
