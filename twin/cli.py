@@ -1,7 +1,7 @@
 """The ``oemtwin`` command line.
 
-    oemtwin run SCENARIO [--seed N] [--out DIR] [--realtime] [--time-limit-s T]
-    oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR
+    oemtwin run SCENARIO [--seed N] [--out DIR] [--realtime] [--time-limit-s T] [--perception P]
+    oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR [--perception P]
     oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
     oemtwin dataset SCENARIO --frames N [--time T] [--first-seed S] --out DIR
     oemtwin detect IMAGE --scenario SCENARIO
@@ -39,11 +39,15 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--time-limit-s", type=float, default=None,
                      help="stop earlier than the scenario's time limit")
     run.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    run.add_argument("--perception", choices=("truth", "vision"), default=None,
+                     help="override the scenario's perception")
     sweep = sub.add_parser("sweep", help="run seeds 0..N-1 in parallel and print Table I")
     sweep.add_argument("scenario")
     sweep.add_argument("--repeats", type=int, required=True)
     sweep.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
     sweep.add_argument("--out", type=Path, required=True)
+    sweep.add_argument("--perception", choices=("truth", "vision"), default=None,
+                       help="override the scenario's perception")
     snap = sub.add_parser("snap", help="write the camera frame at simulated time T and its truth")
     snap.add_argument("scenario")
     snap.add_argument("--seed", type=int, default=0)
@@ -77,6 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f"oemtwin: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if getattr(args, "perception", None) is not None:
+        scenario = scenario.model_copy(update={"perception": args.perception})
     if args.command == "run":
         _positive("--time-limit-s", args.time_limit_s)
         if args.seed < 0:

@@ -139,9 +139,17 @@ class Controller:
         self.slot_taken = np.zeros(len(self.slots), bool)
         keep_out = [self.dropoff.as_tuple(), self.parking.as_tuple()]
         region = self.map.free_region(self.clearance_radius_um, seed_xy_um=oem_xy)
-        self.targets_xy = self.map.sample_free_points(
-            region, sc.targets.count, stream(self.seed, STREAM_TARGETS), oem_xy,
-            4 * self.clearance_radius_um, keep_out)
+        # Targets well apart (four clearance radii); on a crowded map the gap shrinks, in
+        # fixed steps, down to patterns that just do not overlap.
+        for gap in (4.0, 3.0, 2.0):
+            try:
+                self.targets_xy = self.map.sample_free_points(
+                    region, sc.targets.count, stream(self.seed, STREAM_TARGETS), oem_xy,
+                    gap * self.clearance_radius_um, keep_out)
+                break
+            except ValueError:
+                if gap == 2.0:
+                    raise
         # target state: 0 free, 1 assigned, 2 collected, 3 released
         self.target_state = np.zeros(len(self.targets_xy), np.int64)
         mo = sc.moving_obstacles

@@ -1,7 +1,8 @@
 """Image labeling (III-E1): a binary obstacle image of a brightfield frame, at the map's scale.
 
 Bilateral filter, Laplacian, threshold of the gradient magnitude, morphological
-opening to drop small components. Works at ``scale`` of the camera resolution
+opening to drop small components. Saturated glare and its rim are left free:
+a scratch on the substrate is flat, only its light is bright. Works at ``scale`` of the camera resolution
 (1/4: the labeled map's resolution, III-E).
 """
 
@@ -33,5 +34,10 @@ def label_obstacles(image: np.ndarray, bit_depth: int, settings: LabelingSetting
                                  s.bilateral_diameter_px)
     gradient = cv2.convertScaleAbs(cv2.Laplacian(smooth, cv2.CV_16S, ksize=3))
     binary = (gradient >= s.gradient_threshold_level).astype(np.uint8)
+    # Glare carries no information about the device: its saturated core and the edge
+    # around it are not obstacles (a scratch is flat).
+    glare = cv2.compare(small, 250, cv2.CMP_GE)
+    if glare.any():
+        binary[cv2.dilate(glare, np.ones((5, 5), np.uint8)) > 0] = 0
     kernel = np.ones((s.opening_px, s.opening_px), np.uint8)
     return cv2.morphologyEx(binary, cv2.MORPH_OPEN, kernel)

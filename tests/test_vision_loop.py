@@ -1,0 +1,41 @@
+"""The loop with vision: it knows the device only through frames and odometry, and still works."""
+
+from __future__ import annotations
+
+import gc
+
+import numpy as np
+
+from scenarios import load_scenario
+from twin.run import assemble, run_scenario
+
+
+def test_vision_runs_without_the_ground_truth_sensor():
+    scenario = load_scenario("paper-on-device").model_copy(update={"perception": "vision"})
+    scheduler, rig, controller, _ = assemble(scenario, 1)
+    assert controller.devices.pose_sensor is None and controller.devices.camera is rig.camera
+    scheduler.run(5.0)
+    # The survey stitched M from frames: it holds the device's edge band, as the truth does.
+    m = controller.map.obstacles
+    assert m.shape == rig.device.obstacles.shape
+    edge = rig.device.obstacles.copy()
+    edge[30:-30, 30:-30] = False  # the outer band only
+    found_edge = m[edge].mean()
+    assert found_edge > 0.2  # the Laplacian marks the band's borders
+    assert len(controller.oem_xy) == scenario.oems.count
+    del scheduler, rig, controller
+    gc.collect()
+
+
+def test_paper_on_device_with_vision_tracks_its_oems():
+    scenario = load_scenario("paper-on-device").model_copy(update={"perception": "vision"})
+    record = run_scenario(scenario, 2, time_limit_s=60.0)
+    gc.collect()
+    vision = record["vision"]
+    assert vision["cycles"] >= 400  # 8 Hz for most of a minute
+    assert vision["tracking_accuracy"] >= 90.0
+    assert vision["recall"] >= 98.0 and vision["precision"] >= 98.0
+    assert vision["median_position_error_px"] <= 2.0
+    assert record["metrics"]["tracking_accuracy"] == vision["tracking_accuracy"]
+    assert any(event > 0 for event in [oem["collected"] for oem in record["oems"]])
+    assert np.isfinite(record["metrics"]["speed_of_oems_mm_s"])
