@@ -46,7 +46,8 @@ def main() -> None:
         t1 = time.perf_counter()
         detections = vision.detector.detect(frame.image)
         t2 = time.perf_counter()
-        label_obstacles(frame.image, vision.bit_depth, vision.labeling)
+        label_obstacles(frame.image, vision.bit_depth, vision.calibration.pixel_size_um,
+                        vision.labeling)
         t3 = time.perf_counter()
         spent["grab"] += t1 - t0
         spent["detect"] += t2 - t1

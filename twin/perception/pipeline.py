@@ -60,7 +60,8 @@ class VisionPerception:
         theta = np.array([d.theta_rad for d in detections]) + self.calibration.camera_rotation_rad
         rings = self.detector.settings.rings
         apt = np.array([d.apt for d in detections], float).reshape(len(detections), rings)
-        labeled = label_obstacles(frame.image, self.bit_depth, self.labeling)
+        labeled = label_obstacles(frame.image, self.bit_depth, self.calibration.pixel_size_um,
+                                  self.labeling)
         return Observation(frame, axis, detections, xy, theta, apt, labeled)
 
     def stitch(self, observation: Observation) -> tuple[int, int, int, int]:
