@@ -39,3 +39,26 @@ def test_paper_on_device_with_vision_tracks_its_oems():
     assert record["metrics"]["tracking_accuracy"] == vision["tracking_accuracy"]
     assert any(event > 0 for event in [oem["collected"] for oem in record["oems"]])
     assert np.isfinite(record["metrics"]["speed_of_oems_mm_s"])
+
+
+def test_glare_around_a_lost_oem_makes_it_non_observable():
+    from twin.perception.pipeline import Observation, VisionPerception
+    from twin.calibration import LoopCalibration
+    from hardware.interfaces import Frame
+
+    scenario = load_scenario("paper-on-device")
+    calibration = LoopCalibration.nominal(scenario)
+
+    class _Camera:  # only what VisionPerception asks of a camera here
+        def get_bit_depth(self) -> int:
+            return 16
+
+    vision = VisionPerception(scenario, calibration, _Camera(), (0.0, 0.0, 3300.0, 2300.0))
+    image = np.full((2048, 2048), 30000, np.uint16)
+    image[900:1100, 900:1100] = 65535  # a saturated patch at the frame's centre
+    axis = np.array([1650.0, 1150.0])
+    observation = Observation(Frame(image, 0.0, 10.0), axis, [], np.zeros((0, 2)), np.zeros(0),
+                              np.zeros((0, 8)), np.zeros((512, 512), np.uint8))
+    centre = calibration.pixels_to_map_um(np.array([[1000.0, 1000.0]]), axis)[0]
+    assert vision.overexposed_share(observation, centre) > 0.5
+    assert vision.overexposed_share(observation, centre + [800.0, 0.0]) == 0.0

@@ -63,7 +63,7 @@ class DetectorSettings:
     merged_max_oems: float = 4.5  # a blob up to this many OEM areas may hold touching OEMs
     rings: int = 8
     search_px: int = 6  # half window of the APT search, working pixels
-    t_apt_d: float = 0.02
+    t_apt_d: float = 0.01  # true OEMs score below 0.006 (bench); a cut-off structure scored 0.017
 
 
 @dataclass(frozen=True)
