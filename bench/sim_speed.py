@@ -1,6 +1,6 @@
 """Simulated seconds per wall second of one run on one core, and where the time goes.
 
-    python bench/sim_speed.py [SCENARIO] [--seed N] [--time-limit-s T]
+    python bench/sim_speed.py [SCENARIO] [--seed N] [--time-limit-s T] [--perception truth|vision]
 
 Prints the ratio (target: >= 10x real time for paper-simulation; project goal 50x)
 and the wall time of each module from timing.json.
@@ -24,14 +24,17 @@ def main() -> int:
     parser.add_argument("scenario", nargs="?", default="paper-simulation")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--time-limit-s", type=float, default=None)
+    parser.add_argument("--perception", choices=("truth", "vision"), default=None)
     args = parser.parse_args()
     scenario = load_scenario(args.scenario)
+    if args.perception is not None:
+        scenario = scenario.model_copy(update={"perception": args.perception})
     # Warm numba's on-disk cache so compile time is not counted as simulation time.
     run_scenario(load_scenario("smoke"), 0, time_limit_s=5.0)
     record = run_scenario(scenario, args.seed, time_limit_s=args.time_limit_s)
     timing = record["_timing"]
     wall = timing["run_wall_s"]
-    print(f"{scenario.name} seed {args.seed}: {timing['sim_time_s']:.1f} simulated s in {wall:.1f} "
+    print(f"{scenario.name} ({scenario.perception}) seed {args.seed}: {timing['sim_time_s']:.1f} simulated s in {wall:.1f} "
           f"wall s = {timing['sim_s_per_wall_s']:.1f}x real time (setup {timing['setup_wall_s']:.1f} s)")
     print(f"{'module':<16}{'calls':>10}{'wall s':>10}{'share':>8}{'us/call':>10}")
     for name, row in sorted(timing["modules"].items(), key=lambda kv: -kv[1]["wall_s"]):
