@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -187,5 +188,14 @@ def _detect(image_path: Path, scenario_name: str) -> int:
     return 0
 
 
+def entry() -> int:
+    """The console script: ``main`` that ends quietly when its reader closes the pipe."""
+    try:
+        return main()
+    except BrokenPipeError:  # e.g. ``oemtwin detect ... | head``
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())
