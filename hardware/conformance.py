@@ -1,6 +1,7 @@
 """The conformance checker that every device backend must pass, simulated or real.
 
-    failures = check_devices(camera, stage, projector, field, wait_s=time.sleep)
+    failures = check_devices(camera, stage, projector, field, wait_s=time.sleep,
+                             light_filter=calibration_filter)
 
 ``wait_s(seconds)`` lets time pass: ``time.sleep`` on a real rig, a clock
 advance on a simulated one. Each check names the device and the promise that
@@ -15,7 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from hardware.interfaces import Camera, FieldGenerator, Projector, XYStage
+from hardware.interfaces import CalibrationFilter, Camera, FieldGenerator, Projector, XYStage
 
 _POSITION_TOLERANCE_UM = 0.5
 
@@ -99,6 +100,22 @@ def check_projector(projector: Projector) -> list[str]:
     if not _expect_value_error(lambda: projector.show_patterns_px(np.zeros((1, 2)), np.zeros(1), -1.0)):
         failures.append("projector: a negative pattern radius is accepted")
     projector.show_patterns_px(np.zeros((0, 2)), np.zeros(0), 10.0)
+    mask = np.zeros((height, width), bool)
+    mask[height // 2, width // 2] = True
+    projector.show_image(mask)
+    if not _expect_value_error(lambda: projector.show_image(np.zeros((height + 1, width), bool))):
+        failures.append("projector: an image of the wrong size is accepted")
+    projector.show_image(np.zeros((height, width), bool))
+    projector.show_patterns_px(np.zeros((0, 2)), np.zeros(0), 10.0)
+    return failures
+
+
+def check_calibration_filter(light_filter: CalibrationFilter) -> list[str]:
+    failures = []
+    for inserted in (True, False):
+        light_filter.set_in(inserted)
+        if light_filter.is_in() is not inserted:
+            failures.append(f"calibration filter: position does not read back {inserted}")
     return failures
 
 
@@ -116,7 +133,14 @@ def check_field_generator(field: FieldGenerator) -> list[str]:
 
 
 def check_devices(camera: Camera, stage: XYStage, projector: Projector, field: FieldGenerator,
-                  wait_s: Callable[[float], None]) -> list[str]:
-    """Every promise of :mod:`hardware.interfaces` that one set of backends breaks."""
-    return (check_camera(camera) + check_stage(stage, wait_s) + check_projector(projector)
-            + check_field_generator(field))
+                  wait_s: Callable[[float], None],
+                  light_filter: CalibrationFilter | None = None) -> list[str]:
+    """Every promise of :mod:`hardware.interfaces` that one set of backends breaks.
+
+    The field is checked last and left off: the projector's images are shown with it off.
+    """
+    field.set_output(False)
+    failures = check_camera(camera) + check_stage(stage, wait_s) + check_projector(projector)
+    if light_filter is not None:
+        failures += check_calibration_filter(light_filter)
+    return failures + check_field_generator(field)

@@ -75,6 +75,22 @@ class Projector(ABC):
     def show_patterns_px(self, uv_px: np.ndarray, theta_rad: np.ndarray, radius_px: float) -> None:
         """Show one ring pattern per row of ``uv_px`` (DMD pixels); an empty array shows nothing."""
 
+    @abstractmethod
+    def show_image(self, mask: np.ndarray) -> None:
+        """Show a binary image of the whole DMD: bool (height, width), True lit (calibration,
+        III-C3); it replaces any patterns until the next ``show_patterns_px``."""
+
+
+class CalibrationFilter(ABC):
+    """The filter in the camera path: in, the camera sees the projected light (III-C3);
+    out, as in operation, the projector's light is blocked."""
+
+    @abstractmethod
+    def set_in(self, inserted: bool) -> None: ...
+
+    @abstractmethod
+    def is_in(self) -> bool: ...
+
 
 class FieldGenerator(ABC):
     """The function generator that drives the OET electrodes."""

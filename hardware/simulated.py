@@ -7,18 +7,32 @@ run record (scoring), never for the loop.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from collections.abc import Callable
+from dataclasses import asdict
 
+import cv2
 import numpy as np
 
-from hardware.interfaces import Camera, FieldGenerator, Frame, PoseSensor, Projector, XYStage
+from hardware.interfaces import (
+    CalibrationFilter,
+    Camera,
+    FieldGenerator,
+    Frame,
+    PoseSensor,
+    Projector,
+    XYStage,
+)
 from physics.dep import DepParameters, DepWorld, FreeBodies, Patch
 from physics.device_map import DeviceMap, KeepOut, generate_device_map
 from physics.optics import CameraModel, ProjectorModel, rotation
 from physics.render import BrightfieldRenderer, Scene
+from physics.target import DotGridTarget
 from physics.world import KinematicWorld, place_discs
 from scenarios.loader import ScenarioError
 from scenarios.oem_geometry import CogwheelGeometry
+from scenarios.rig import RigParameters
 from scenarios.schema import Scenario
 
 # SeedSequence spawn keys of the physical world's random streams (the twin uses 200+).
@@ -28,6 +42,7 @@ STREAM_DEP = 103
 STREAM_FREE_BODIES = 104
 STREAM_RENDERER = 105
 STREAM_DAMAGE = 106
+# 107: the rig's true parameters (scenarios/rig.py STREAM_RIG).
 
 World = KinematicWorld | DepWorld
 
@@ -37,13 +52,22 @@ def stream(seed: int, *key: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
 
 
-def area_keep_outs(scenario: Scenario, margin_um: float) -> list[KeepOut]:
-    """The drop-off and parking boxes (um), grown by ``margin_um``."""
+def area_keep_outs(scenario: Scenario, margin_um: float, camera_rotation_rad: float = 0.0
+                   ) -> list[KeepOut]:
+    """The drop-off and parking boxes on the device (um), grown by ``margin_um``.
+
+    The scenario states them on the loop's map, whose axes are the camera's: on the device
+    they are rotated by the camera's rotation; each keep-out is the rotated box's bounds.
+    """
     boxes = []
+    turn = rotation(camera_rotation_rad)
     for area in (scenario.areas.dropoff, scenario.areas.parking):
         cx, cy = area.center_mm[0] * 1000, area.center_mm[1] * 1000
         hw, hh = area.size_mm[0] * 500 + margin_um, area.size_mm[1] * 500 + margin_um
-        boxes.append(KeepOut(cx - hw, cy - hh, cx + hw, cy + hh))
+        corners = np.array([[cx - hw, cy - hh], [cx + hw, cy - hh], [cx + hw, cy + hh],
+                            [cx - hw, cy + hh]]) @ turn.T
+        (x0, y0), (x1, y1) = corners.min(axis=0), corners.max(axis=0)
+        boxes.append(KeepOut(float(x0), float(y0), float(x1), float(y1)))
     return boxes
 
 
@@ -114,12 +138,31 @@ class Optics:
 
 
 class SimProjector(Projector):
-    """The DMD, projecting through the true projector mapping at the stage's current position."""
+    """The DMD, projecting through the true projector mapping at the stage's current position.
+
+    Ring patterns act on the physics (DEP traps); a DMD image (``show_image``, for
+    calibration) is only seen by the camera, so the field must be off while one is shown.
+    """
 
     def __init__(self, world: World, optics: Optics, clock_s: Callable[[], float]) -> None:
         self._world = world
         self._optics = optics
         self._clock_s = clock_s
+        self.image: np.ndarray | None = None  # the DMD image shown, if any
+        self.image_version = 0
+
+    def show_image(self, mask: np.ndarray) -> None:
+        mask = np.asarray(mask)
+        width, height = self.get_resolution_px()
+        if mask.shape != (height, width):
+            raise ValueError(f"a DMD image must be {height} x {width} (rows x columns), got {mask.shape}")
+        if self._world.field_on and mask.any():
+            raise ValueError("the simulated rig models DEP for ring patterns only: switch the field "
+                             "off before showing a DMD image")
+        self._world.advance_to(self._clock_s())
+        self._world.show_patterns(np.zeros((0, 2)), np.zeros(0), 0.0)
+        self.image = mask.astype(bool) if mask.any() else None
+        self.image_version += 1
 
     def get_resolution_px(self) -> tuple[int, int]:
         return self._optics.projector.resolution_px
@@ -133,10 +176,25 @@ class SimProjector(Projector):
         if not radius_px >= 0:
             raise ValueError(f"pattern radius must not be negative (got {radius_px} px)")
         self._world.advance_to(self._clock_s())
+        if self.image is not None:
+            self.image = None
+            self.image_version += 1
         o = self._optics
         xy = o.projector.dmd_to_device_um(uv_px, o.axis_um(), o.camera.rotation_rad)
         theta = np.asarray(theta_rad, float).reshape(-1) + o.projector.rotation_rad + o.camera.rotation_rad
-        self._world.show_patterns(xy, theta, radius_px * float(o.projector.um_per_px.mean()))
+        self._world.show_patterns(xy, theta, radius_px * float(o.projector.um_per_px.mean())
+                                  * o.projector.mean_scale)
+
+
+class SimCalibrationFilter(CalibrationFilter):
+    def __init__(self) -> None:
+        self._in = False
+
+    def set_in(self, inserted: bool) -> None:
+        self._in = bool(inserted)
+
+    def is_in(self) -> bool:
+        return self._in
 
 
 class SimFieldGenerator(FieldGenerator):
@@ -168,11 +226,18 @@ class SimFieldGenerator(FieldGenerator):
 
 
 class SimCamera(Camera):
-    """Frames rendered from the physical world at the stage's current position."""
+    """Frames rendered from the physical world at the stage's current position.
+
+    With a target placed (``SimulatedRig.place_target``) the camera sees the target instead
+    of the device; with the calibration filter in, it also sees the DMD image shown.
+    """
+
+    LIGHT_LEVEL = 90  # radiance that a fully lit DMD element adds (8-bit scale)
 
     def __init__(self, world: World, optics: Optics, clock_s: Callable[[], float],
                  renderer_factory: Callable[[], BrightfieldRenderer], bit_depth: int,
-                 exposure_ms: float, oem_damage: np.ndarray) -> None:
+                 exposure_ms: float, oem_damage: np.ndarray, projector: SimProjector,
+                 light_filter: SimCalibrationFilter, psf_sigma_px: float) -> None:
         self.oem_damage = oem_damage
         self._world = world
         self._optics = optics
@@ -182,6 +247,13 @@ class SimCamera(Camera):
         self._bit_depth = bit_depth
         self._nominal_exposure_ms = exposure_ms
         self._exposure_ms = exposure_ms
+        self._projector = projector
+        self._filter = light_filter
+        self._psf_sigma_px = psf_sigma_px
+        self.target: DotGridTarget | None = None
+        self._target_cache: tuple[tuple[float, float], np.ndarray] | None = None
+        self._dmd_grid: np.ndarray | None = None
+        self._light_cache: tuple[int, np.ndarray] | None = None
 
     def scene(self) -> Scene:
         w = self._world
@@ -192,14 +264,47 @@ class SimCamera(Camera):
         return Scene(w.oem_xy_um, w.oem_theta_rad, np.zeros((0, 2)), empty, empty,
                      np.zeros(0, bool), self.oem_damage)
 
+    def _target_levels(self, renderer: BrightfieldRenderer, axis_um: np.ndarray) -> np.ndarray:
+        assert self.target is not None
+        key = (float(axis_um[0]), float(axis_um[1]))
+        if self._target_cache is None or self._target_cache[0] != key:
+            levels = self.target.levels(self._optics.camera, renderer.undistortion_grid_px, axis_um,
+                                        renderer.levels.background, renderer.levels.outside_device,
+                                        self._psf_sigma_px)
+            self._target_cache = (key, levels)
+        return self._target_cache[1]
+
+    def _light_levels(self) -> np.ndarray | None:
+        """The projected DMD image as the camera sees it (uint8 levels), or None."""
+        image = self._projector.image
+        if not self._filter.is_in() or image is None:
+            return None
+        if self._light_cache is None or self._light_cache[0] != self._projector.image_version:
+            if self._dmd_grid is None:  # once per rig (a few seconds): camera px -> DMD px
+                self._dmd_grid = self._optics.projector.dmd_grid_for_camera(self._optics.camera)
+            lit = cv2.remap(image.astype(np.float32) * self.LIGHT_LEVEL, self._dmd_grid, None,
+                            cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+            if self._psf_sigma_px > 0:
+                lit = cv2.GaussianBlur(lit, (0, 0), self._psf_sigma_px)
+            self._light_cache = (self._projector.image_version,
+                                 np.clip(np.round(lit), 0, 255).astype(np.uint8))
+        return self._light_cache[1]
+
     def snap(self) -> Frame:
         now = self._clock_s()
         self._world.advance_to(now)
         if self._renderer is None:
             self._renderer = self._factory()
-        image = self._renderer.render(self._optics.axis_um(), self.scene(),
-                                      exposure_gain=self._exposure_ms / self._nominal_exposure_ms)
-        return Frame(image, now, self._exposure_ms)
+        axis = self._optics.axis_um()
+        gain = self._exposure_ms / self._nominal_exposure_ms
+        if self.target is None:
+            levels = self._renderer.render_levels(axis, self.scene())
+        else:
+            levels = self._target_levels(self._renderer, axis)
+        light = self._light_levels()
+        if light is not None:
+            levels = cv2.add(levels, light)
+        return Frame(self._renderer.expose(levels, gain), now, self._exposure_ms)
 
     def get_shape_px(self) -> tuple[int, int]:
         return self._optics.camera.height_px, self._optics.camera.width_px
@@ -281,9 +386,11 @@ class SimulatedRig:
             raise ScenarioError(f"scenario {scenario.name!r}, seed {seed}: {exc}") from None
 
     def _build(self, scenario: Scenario, seed: int, clock_s: Callable[[], float]) -> None:
+        self.scenario = scenario
         m = scenario.map
         oem = scenario.oems
-        keep_out = area_keep_outs(scenario, margin_um=oem.clearance_radius_um * 2)
+        self.parameters = rig = RigParameters.draw(scenario, seed)
+        keep_out = area_keep_outs(scenario, oem.clearance_radius_um * 2, rig.camera_rotation_rad)
         self.device = generate_device_map(
             width_um=m.width_mm * 1000, height_um=m.height_mm * 1000,
             resolution_um=m.resolution_um, edge_width_um=m.edge_width_um,
@@ -301,26 +408,30 @@ class SimulatedRig:
         else:
             self.world = KinematicWorld(device, oem_xy, theta, oem.outer_diameter_um)
         optics = scenario.optics
-        camera = CameraModel(optics.pixel_size_um, optics.camera_rotation_rad, optics.sensor_width_px,
-                             optics.sensor_height_px, optics.distortion_k1, optics.distortion_k2,
-                             optics.distortion_p1, optics.distortion_p2)
-        projector = ProjectorModel((optics.dmd_width_px, optics.dmd_height_px),
-                                   (optics.projector_field_width_um, optics.projector_field_height_um),
-                                   optics.projector_rotation_rad, optics.projector_offset_um,
-                                   optics.projector_k1)
-        half_w, half_h = optics.camera_field_width_um / 2, optics.camera_field_height_um / 2
+        k1, k2, p1, p2 = rig.distortion
+        camera = CameraModel(rig.pixel_size_um, rig.camera_rotation_rad, optics.sensor_width_px,
+                             optics.sensor_height_px, k1, k2, p1, p2)
+        g = rig.projector
+        projector = ProjectorModel(g.resolution_px, g.field_um, g.rotation_rad, g.offset_um, g.scale,
+                                   g.shear, g.k1)
+        half_w, half_h = camera.field_um[0] / 2, camera.field_um[1] / 2
         start_axis = np.array([float(np.clip(oem_xy[0, 0], half_w, max(half_w, device.width_um - half_w))),
                                float(np.clip(oem_xy[0, 1], half_h, max(half_h, device.height_um - half_h)))])
         st = scenario.stage
-        stage_to_device = st.odometry_scale * rotation(st.odometry_rotation_rad)
-        start = np.linalg.solve(stage_to_device, start_axis)
-        limits = (0.0, 0.0, device.width_um, device.height_um)
-        self.stage = SimXYStage(clock_s, (float(start[0]), float(start[1])), limits,
+        stage_to_device = rig.stage_scale * rotation(rig.stage_rotation_rad)
+        # The stage reaches every odometry that puts the optical axis over the device.
+        corners = np.array([[0.0, 0.0], [device.width_um, 0.0], [device.width_um, device.height_um],
+                            [0.0, device.height_um]])
+        reach = np.linalg.solve(stage_to_device, corners.T).T
+        limits = tuple(float(v) for v in (*reach.min(axis=0), *reach.max(axis=0)))
+        start = np.clip(np.linalg.solve(stage_to_device, start_axis), reach.min(axis=0), reach.max(axis=0))
+        self.stage = SimXYStage(clock_s, (float(start[0]), float(start[1])), limits,  # type: ignore[arg-type]
                                 st.max_speed_mm_s * 1000, st.max_acceleration_mm_s2 * 1000,
                                 st.settle_time_s)
-        self.optics = Optics(self.stage, camera, projector, st.odometry_scale, st.odometry_rotation_rad)
+        self.optics = Optics(self.stage, camera, projector, rig.stage_scale, rig.stage_rotation_rad)
         self.projector = SimProjector(self.world, self.optics, clock_s)
         self.field = SimFieldGenerator(self.world, clock_s)
+        self.calibration_filter = SimCalibrationFilter()
         self.pose_sensor = TruthSensor(self.world, self.optics, clock_s,
                                        camera_limited=scenario.physics == "dep")
         self.oem_geometry = CogwheelGeometry.from_config(oem)
@@ -339,7 +450,8 @@ class SimulatedRig:
             damage_rng.uniform(-np.pi, np.pi, oem.count),
             np.where(damaged, damage_rng.uniform(0.12, 0.2, oem.count) * oem.outer_diameter_um, 0.0)])
         self.camera = SimCamera(self.world, self.optics, clock_s, renderer, optics.bit_depth,
-                                optics.exposure_ms, self.oem_damage)
+                                optics.exposure_ms, self.oem_damage, self.projector,
+                                self.calibration_filter, optics.psf_sigma_px)
         self._clock_s = clock_s
 
     def _dep_world(self, scenario: Scenario, seed: int, oem_xy: np.ndarray, theta: np.ndarray,
@@ -436,11 +548,56 @@ class SimulatedRig:
                 "projector": {"resolution_px": list(o.projector.resolution_px),
                               "field_um": list(o.projector.field_um),
                               "rotation_rad": o.projector.rotation_rad,
-                              "offset_um": list(o.projector.offset_um), "k1": o.projector.k1},
+                              "offset_um": list(o.projector.offset_um),
+                              "scale": list(o.projector.scale), "shear": o.projector.shear,
+                              "k1": o.projector.k1},
             },
             "oems": oems,
             "debris": debris,
             "cells": cells,
+        }
+
+    def place_sample(self, sample: str) -> None:
+        """Put the dot-grid target ("target", its rows along the stage's axes) or the device
+        ("device") under the objective."""
+        if sample == "target":
+            t = self.scenario.calibration_target
+            self.camera.target = DotGridTarget(t.pitch_um, t.dot_diameter_um,
+                                               self.parameters.stage_rotation_rad, (17.0, 11.0))
+        elif sample == "device":
+            self.camera.target = None
+        else:
+            raise ValueError(f"unknown sample {sample!r}: 'target' or 'device'")
+
+    def parameters_sha256(self) -> str:
+        """A hash of this rig's true parameters: calibration files name the rig they describe."""
+        canonical = json.dumps(asdict(self.parameters), sort_keys=True)
+        return hashlib.sha256(canonical.encode()).hexdigest()
+
+    def calibration_truth(self, grid: tuple[int, int] = (33, 19)) -> dict[str, object]:
+        """The rig's true calibration, under the names of a calibration file (rig_truth.json).
+
+        The projector mapping is sampled on a ``grid`` of DMD pixels (edges included): DMD
+        pixels and the undistorted camera pixels that they light.
+        """
+        o, rig = self.optics, self.parameters
+        cam = o.camera
+        s, theta = rig.stage_to_camera
+        w, h = o.projector.resolution_px
+        uu, vv = np.meshgrid(np.linspace(0, w - 1, grid[0]), np.linspace(0, h - 1, grid[1]))
+        dmd = np.column_stack([uu.ravel(), vv.ravel()])
+        camera_px = o.projector.dmd_to_camera_um(dmd) / cam.pixel_size_um + np.asarray(cam.principal_px)
+        return {
+            "schema": "oemtwin.calibration/1",
+            "kind": "rig_truth",
+            "sensor_px": [cam.width_px, cam.height_px],
+            "pixel_size_um": cam.pixel_size_um,
+            "camera_matrix": cam.camera_matrix.tolist(),
+            "dist_coeffs": cam.dist_coeffs.tolist(),
+            "stage_scale": s,
+            "stage_theta_rad": theta,
+            "projector": {"resolution_px": [w, h], "dmd_px": dmd.round(4).tolist(),
+                          "camera_px": camera_px.round(4).tolist()},
         }
 
     def truth(self) -> dict[str, object]:

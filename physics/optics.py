@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from scenarios.rig import ProjectorGeometry
+
 
 def rotation(theta_rad: float) -> np.ndarray:
     c, s = np.cos(theta_rad), np.sin(theta_rad)
@@ -124,37 +126,22 @@ class CameraModel:
         return out.reshape(self.height_px, self.width_px, 2).astype(np.float32)
 
 
-@dataclass(frozen=True)
-class ProjectorModel:
-    """DMD pixels onto the device, relative to the camera's optical axis.
-
-    The nominal mapping centres the DMD on the optical axis with
-    ``field_um / resolution_px`` um per DMD pixel along the device axes; the
-    true one adds a rotation, an offset and a radial distortion ``k1`` (the
-    relative stretch at the field corner).
-    """
-
-    resolution_px: tuple[int, int]
-    field_um: tuple[float, float]
-    rotation_rad: float = 0.0
-    offset_um: tuple[float, float] = (0.0, 0.0)
-    k1: float = 0.0
-
-    @property
-    def um_per_px(self) -> np.ndarray:
-        return np.array([self.field_um[0] / self.resolution_px[0],
-                         self.field_um[1] / self.resolution_px[1]])
-
-    @property
-    def centre_px(self) -> np.ndarray:
-        return (np.array(self.resolution_px, float) - 1.0) / 2.0
+class ProjectorModel(ProjectorGeometry):
+    """The true projector: DMD pixels onto the device through the camera frame
+    (:class:`scenarios.rig.ProjectorGeometry`), at the stage's current optical axis."""
 
     def dmd_to_device_um(self, uv_px: np.ndarray, axis_um: np.ndarray, camera_rotation_rad: float
                          ) -> np.ndarray:
-        uv = np.asarray(uv_px, float).reshape(-1, 2)
-        rel = (uv - self.centre_px) * self.um_per_px
-        half = np.array(self.field_um) / 2.0
-        rho2 = ((rel / half) ** 2).sum(axis=1) / 2.0  # 1 at the field corner
-        rel = rel * (1.0 + self.k1 * rho2)[:, None]
-        rel = rel @ rotation(self.rotation_rad + camera_rotation_rad).T + np.asarray(self.offset_um)
-        return rel + np.asarray(axis_um, float)
+        rel = self.dmd_to_camera_um(uv_px)
+        return rel @ rotation(camera_rotation_rad).T + np.asarray(axis_um, float)
+
+    def dmd_grid_for_camera(self, camera: CameraModel) -> np.ndarray:
+        """For every observed camera pixel, the DMD pixel that lights it: (h, w, 2) float32.
+
+        Independent of the stage (the projector is fixed to the camera); the renderer
+        samples DMD images through it.
+        """
+        undistorted = camera.undistortion_grid_px().reshape(-1, 2).astype(np.float64)
+        rel = (undistorted - np.asarray(camera.principal_px)) * camera.pixel_size_um
+        dmd = self.camera_um_to_dmd(rel)
+        return dmd.reshape(camera.height_px, camera.width_px, 2).astype(np.float32)

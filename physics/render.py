@@ -234,9 +234,20 @@ class BrightfieldRenderer:
                                                            self.psf_sigma_px)
         return frame
 
-    def render(self, axis_um: np.ndarray, scene: Scene, exposure_gain: float = 1.0) -> np.ndarray:
-        """A uint16 frame: exposure, vignetting, noise, bit depth and saturation applied."""
+    def render(self, axis_um: np.ndarray, scene: Scene, exposure_gain: float = 1.0,
+               light: np.ndarray | None = None) -> np.ndarray:
+        """A uint16 frame: exposure, vignetting, noise, bit depth and saturation applied.
+
+        ``light`` (uint8 levels, optional) is projected light that reaches the camera
+        (the calibration filter in); it adds to the scene's radiance.
+        """
         levels = self.render_levels(axis_um, scene)
+        if light is not None:
+            levels = cv2.add(levels, light)
+        return self.expose(levels, exposure_gain)
+
+    def expose(self, levels: np.ndarray, exposure_gain: float = 1.0) -> np.ndarray:
+        """Radiance levels (uint8, 255 saturates) to a uint16 frame of the sensor."""
         frame = cv2.multiply(levels, self._gain, scale=exposure_gain / 255.0)
         adu = cv2.LUT(frame, self._adu_lut)  # level -> ADU, less the noise pedestal
         out = cv2.add(adu, self._noise[int(self._rng.integers(len(self._noise)))])
@@ -250,3 +261,7 @@ class BrightfieldRenderer:
         # all ones below full scale OR full scale = full scale
         cv2.bitwise_or(out, self._full_scale, dst=out, mask=saturated)
         return out
+
+    @property
+    def undistortion_grid_px(self) -> np.ndarray:
+        return self._grid

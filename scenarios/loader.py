@@ -89,7 +89,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: malformed TOML: {exc}") from None
-    return parse_scenario(data, str(path))
+    scenario = parse_scenario(data, str(path))
+    scenario._source_dir = str(path.resolve().parent)
+    return scenario
 
 
 def scenario_sha256(scenario: Scenario) -> str:

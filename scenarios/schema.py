@@ -6,12 +6,31 @@ misspelt key is never silently ignored. Ranges are given as ``[low, high]``.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
+# A true rig parameter: a value, or a range [low, high] from which each run's seed draws it
+# (uniformly; scenarios/rig.py). What the loop assumes uncalibrated is the range's centre.
+Drawn = float | tuple[float, float]
+PositiveDrawn = PositiveFloat | tuple[PositiveFloat, PositiveFloat]
+
+
+def central(value: Drawn) -> float:
+    """A drawn parameter's value, or its range's centre."""
+    return float(value) if isinstance(value, (int, float)) else (value[0] + value[1]) / 2.0
+
+
+def _check_drawn(model: BaseModel) -> None:
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        values = value if isinstance(value, tuple) and value and isinstance(value[0], tuple) else [value]
+        for v in values:
+            if isinstance(v, tuple) and len(v) == 2 and v[0] > v[1]:
+                raise ValueError(f"{name}: low {v[0]} is above high {v[1]}")
 
 
 class _Model(BaseModel):
@@ -51,17 +70,18 @@ class OpticsConfig(_Model):
 
     sensor_width_px: Annotated[int, Field(gt=0)] = 2048
     sensor_height_px: Annotated[int, Field(gt=0)] = 2048
-    pixel_size_um: PositiveFloat = 1.62
+    pixel_size_um: PositiveDrawn = 1.62
     projector_field_width_um: PositiveFloat = 3000.0
     projector_field_height_um: PositiveFloat = 1700.0
     dmd_width_px: Annotated[int, Field(gt=0)] = 1920
     dmd_height_px: Annotated[int, Field(gt=0)] = 1080
     # The true camera of the simulated rig (OpenCV's model, focal length = sensor width in px).
-    camera_rotation_rad: float = Field(0.0, description="camera axes relative to the device axes")
-    distortion_k1: float = -0.02
-    distortion_k2: float = 0.0
-    distortion_p1: float = 0.0
-    distortion_p2: float = 0.0
+    # This and every Drawn field below: a value, or a range that each run's seed draws from.
+    camera_rotation_rad: Drawn = Field(0.0, description="camera axes relative to the device axes")
+    distortion_k1: Drawn = -0.02
+    distortion_k2: Drawn = 0.0
+    distortion_p1: Drawn = 0.0
+    distortion_p2: Drawn = 0.0
     vignetting: Annotated[float, Field(ge=0, lt=1)] = Field(
         0.25, description="illumination loss at the sensor corners (share)")
     psf_sigma_px: NonNegativeFloat = 1.0
@@ -73,21 +93,27 @@ class OpticsConfig(_Model):
     exposure_ms: PositiveFloat = 10.0
     scratches: Annotated[int, Field(ge=0)] = Field(
         2, description="bright substrate defects that overexpose nearby pixels")
-    # The true projector: DMD pixels onto the device, relative to the nominal centred field.
-    projector_rotation_rad: float = 0.0
-    projector_offset_um: tuple[float, float] = (0.0, 0.0)
-    projector_k1: float = Field(0.0, description="radial distortion of the projection (share at the field corner)")
+    # The true projector: DMD pixels onto the camera frame, relative to the nominal centred field
+    # (scenarios/rig.py ProjectorGeometry: distortion, then scale and shear, rotation, offset).
+    projector_rotation_rad: Drawn = 0.0
+    projector_offset_um: tuple[Drawn, Drawn] = (0.0, 0.0)
+    projector_scale: tuple[PositiveDrawn, PositiveDrawn] = Field(
+        (1.0, 1.0), description="true field size over the nominal, along the DMD's u and v")
+    projector_shear: Drawn = 0.0
+    projector_k1: Drawn = Field(0.0, description="radial distortion of the projection (share at the field corner)")
 
     @property
     def camera_field_width_um(self) -> float:
-        return self.sensor_width_px * self.pixel_size_um
+        """The nominal camera field (the centre of a drawn pixel size)."""
+        return self.sensor_width_px * central(self.pixel_size_um)
 
     @property
     def camera_field_height_um(self) -> float:
-        return self.sensor_height_px * self.pixel_size_um
+        return self.sensor_height_px * central(self.pixel_size_um)
 
     @model_validator(mode="after")
     def _projector_inside_camera(self) -> OpticsConfig:
+        _check_drawn(self)
         if self.projector_field_width_um > self.camera_field_width_um:
             raise ValueError(
                 f"projector_field_width_um {self.projector_field_width_um} exceeds the camera "
@@ -156,9 +182,11 @@ class StageConfig(_Model):
     max_acceleration_mm_s2: PositiveFloat
     max_speed_mm_s: PositiveFloat
     settle_time_s: NonNegativeFloat = 0.2
-    odometry_scale: PositiveFloat = Field(
+    odometry_scale: PositiveDrawn = Field(
         1.0, description="true device travel per um of stage odometry (the s of III-C2)")
-    odometry_rotation_rad: float = Field(0.0, description="the theta of III-C2")
+    odometry_rotation_rad: Drawn = Field(
+        0.0, description="the stage's axes relative to the device's (III-C2 measures it "
+        "relative to the camera's)")
     candidate_count: Annotated[int, Field(ge=1)] = 24
     min_gain: NonNegativeFloat = Field(
         0.05, description="relative improvement a candidate needs before the stage moves"
@@ -167,6 +195,11 @@ class StageConfig(_Model):
         0.0, description="serve an OEM that waited this long outside the field first (0: off, "
         "the paper's planner)"
     )
+
+    @model_validator(mode="after")
+    def _ranges(self) -> StageConfig:
+        _check_drawn(self)
+        return self
 
 
 class Area(_Model):
@@ -273,6 +306,20 @@ class VisionConfig(_Model):
         0.05, description="a lost OEM whose surroundings are this saturated is non-observable")
 
 
+class CalibrationTargetConfig(_Model):
+    """The dot-grid distortion target of camera calibration (III-C1), e.g. one of the grids of
+    Thorlabs' R2L2S3P1: chrome dots on glass."""
+
+    pitch_um: PositiveFloat = 125.0
+    dot_diameter_um: PositiveFloat = 62.5
+
+    @model_validator(mode="after")
+    def _dots_apart(self) -> CalibrationTargetConfig:
+        if self.dot_diameter_um >= self.pitch_um:
+            raise ValueError(f"dot_diameter_um {self.dot_diameter_um} must be below pitch_um {self.pitch_um}")
+        return self
+
+
 class EngineConfig(_Model):
     tick_hz: PositiveFloat = Field(1000.0, description="every module period is a whole number of ticks")
     record_hz: PositiveFloat = 1.0
@@ -282,11 +329,18 @@ class EngineConfig(_Model):
 class Scenario(_Model):
     """One scenario file, validated."""
 
+    _source_dir: str | None = PrivateAttr(default=None)  # where a relative calibration path starts
+
     name: str
     description: str = ""
     time_limit_s: PositiveFloat
     physics: Literal["kinematic", "dep"] = "kinematic"
     perception: Literal["truth", "vision"] = "truth"
+    calibration: str = Field(
+        "nominal", min_length=1,
+        description='what the loop takes for camera, stage and projector calibration: "nominal" '
+        '(the values this file states, the centres of its ranges), "measure" (calibrate the '
+        'rig before the run, III-C) or the path of a calibration file (relative to this file)')
     map: MapConfig
     optics: OpticsConfig = OpticsConfig()
     oems: OemConfig
@@ -300,6 +354,7 @@ class Scenario(_Model):
     dep: DepConfig = DepConfig()
     servo: ServoConfig = ServoConfig()
     vision: VisionConfig = VisionConfig()
+    calibration_target: CalibrationTargetConfig = CalibrationTargetConfig()
     engine: EngineConfig = EngineConfig()
 
     @model_validator(mode="after")
@@ -312,6 +367,8 @@ class Scenario(_Model):
                     f"modules.{name}.rate_hz {module.rate_hz} does not divide "
                     f"engine.tick_hz {self.engine.tick_hz} into whole ticks"
                 )
+        if self.calibration not in ("nominal", "measure") and not self.calibration.endswith(".json"):
+            raise ValueError(f'calibration: "nominal", "measure" or a .json file, got {self.calibration!r}')
         for name in ("dropoff", "parking"):
             area: Area = getattr(self.areas, name)
             half_w, half_h = area.size_mm[0] / 2, area.size_mm[1] / 2
@@ -321,3 +378,13 @@ class Scenario(_Model):
             ):
                 raise ValueError(f"areas.{name} does not lie inside the map")
         return self
+
+    def calibration_path(self) -> Path | None:
+        """The calibration file that the loop uses, resolved against the scenario's folder;
+        None for "nominal" and "measure"."""
+        if self.calibration in ("nominal", "measure"):
+            return None
+        path = Path(self.calibration)
+        if path.is_absolute() or self._source_dir is None:
+            return path
+        return Path(self._source_dir) / path

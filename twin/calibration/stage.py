@@ -20,10 +20,7 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares, minimize
 
-
-def _cubic_terms(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y, x**3, x * x * y, x * y * y, y**3],
-                    axis=-1)
+from twin.calibration import polynomial
 
 
 def zncc_shift_px(reference: np.ndarray, moved: np.ndarray, max_shift_px: int,
@@ -63,10 +60,10 @@ def _zncc_peak(reference: np.ndarray, moved: np.ndarray, max_shift_px: int,
     ix = int(np.clip(ix, k, score.shape[1] - 1 - k))
     window = score[iy - k:iy + k + 1, ix - k:ix + k + 1].astype(np.float64)
     yy, xx = np.mgrid[-k:k + 1, -k:k + 1].astype(np.float64)
-    coefficients, *_ = np.linalg.lstsq(_cubic_terms(xx.ravel(), yy.ravel()), window.ravel(), rcond=None)
+    coefficients = polynomial.fit(xx.ravel(), yy.ravel(), window.ravel(), 3)
 
     def negative(p: np.ndarray) -> float:
-        return -float(_cubic_terms(np.array(p[0]), np.array(p[1])) @ coefficients)
+        return -float(polynomial.terms(np.array(p[0]), np.array(p[1]), 3) @ coefficients)
 
     best = minimize(negative, np.zeros(2), method="L-BFGS-B", bounds=[(-1.0, 1.0), (-1.0, 1.0)])
     sub_x, sub_y = best.x
@@ -97,3 +94,27 @@ def fit_stage_transform(stage_um: np.ndarray, image_um: np.ndarray) -> tuple[flo
     fit = least_squares(residual, np.array([abs(start), np.angle(start)]), method="lm")
     rms = float(np.sqrt(np.mean(fit.fun.reshape(-1, 2) ** 2 * 2)))
     return float(fit.x[0]), float(np.angle(np.exp(1j * fit.x[1]))), rms
+
+
+def undistortion_maps(camera_matrix: np.ndarray, dist_coeffs: np.ndarray,
+                      sensor_px: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV remap tables that undistort a frame in place (same camera matrix)."""
+    return cv2.initUndistortRectifyMap(camera_matrix, dist_coeffs, None, camera_matrix, sensor_px,
+                                       cv2.CV_32FC1)
+
+
+def frame_shift_px(reference: np.ndarray, moved: np.ndarray, predicted_px: np.ndarray,
+                   search_px: int) -> tuple[float, float, float]:
+    """(dx, dy, peak) of ``moved`` against ``reference`` near a predicted shift (px).
+
+    The frames are cropped to their overlap under the predicted whole-pixel shift, so the
+    correlation searches only ``search_px`` around the prediction.
+    """
+    h, w = reference.shape
+    ix, iy = int(round(float(predicted_px[0]))), int(round(float(predicted_px[1])))
+    if abs(ix) > w // 3 or abs(iy) > h // 3:
+        raise ValueError(f"a shift of ({ix}, {iy}) px leaves too little overlap in a {w} x {h} frame")
+    ref = reference[max(0, -iy):h - max(0, iy), max(0, -ix):w - max(0, ix)]
+    mov = moved[max(0, iy):h - max(0, -iy), max(0, ix):w - max(0, -ix)]
+    dx, dy, peak = zncc_shift_px(ref, mov, search_px)
+    return dx + ix, dy + iy, peak
