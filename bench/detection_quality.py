@@ -28,12 +28,14 @@ def main() -> None:
     args = parser.parse_args()
     cv2.setNumThreads(1)
     scenario = load_scenario(args.scenario)
-    detector = OemDetector(CogwheelGeometry.from_config(scenario.oems), scenario.optics.pixel_size_um,
-                           bit_depth=scenario.optics.bit_depth)
-    gate_px = scenario.oems.outer_diameter_um / 2 / scenario.optics.pixel_size_um
     frames, wall = [], 0.0
     for seed in range(args.first_seed, args.first_seed + args.frames):
         rig = SimulatedRig(scenario, seed, clock_s=lambda: 0.0)
+        # each seed's rig may draw its own pixel size: the detector is given the true one
+        pixel_size_um = rig.optics.camera.pixel_size_um
+        detector = OemDetector(CogwheelGeometry.from_config(scenario.oems), pixel_size_um,
+                               bit_depth=scenario.optics.bit_depth)
+        gate_px = scenario.oems.outer_diameter_um / 2 / pixel_size_um
         image = rig.camera.snap().image
         started = time.perf_counter()
         found = [d.as_dict() for d in detector.detect(image)]

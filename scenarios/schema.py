@@ -19,6 +19,9 @@ Drawn = float | tuple[float, float]
 PositiveDrawn = PositiveFloat | tuple[PositiveFloat, PositiveFloat]
 
 
+CALIBRATION_SOURCES = ("nominal", "measure", "truth")  # besides a calibration file
+
+
 def central(value: Drawn) -> float:
     """A drawn parameter's value, or its range's centre."""
     return float(value) if isinstance(value, (int, float)) else (value[0] + value[1]) / 2.0
@@ -340,7 +343,9 @@ class Scenario(_Model):
         "nominal", min_length=1,
         description='what the loop takes for camera, stage and projector calibration: "nominal" '
         '(the values this file states, the centres of its ranges), "measure" (calibrate the '
-        'rig before the run, III-C) or the path of a calibration file (relative to this file)')
+        'rig before the run, III-C), "truth" (the simulated rig hands over its true values: a '
+        'reference for what calibration errors cost) or the path of a calibration file '
+        '(relative to this file)')
     map: MapConfig
     optics: OpticsConfig = OpticsConfig()
     oems: OemConfig
@@ -367,8 +372,9 @@ class Scenario(_Model):
                     f"modules.{name}.rate_hz {module.rate_hz} does not divide "
                     f"engine.tick_hz {self.engine.tick_hz} into whole ticks"
                 )
-        if self.calibration not in ("nominal", "measure") and not self.calibration.endswith(".json"):
-            raise ValueError(f'calibration: "nominal", "measure" or a .json file, got {self.calibration!r}')
+        if self.calibration not in CALIBRATION_SOURCES and not self.calibration.endswith(".json"):
+            raise ValueError(f'calibration: "nominal", "measure", "truth" or a .json file, got '
+                             f'{self.calibration!r}')
         for name in ("dropoff", "parking"):
             area: Area = getattr(self.areas, name)
             half_w, half_h = area.size_mm[0] / 2, area.size_mm[1] / 2
@@ -381,8 +387,8 @@ class Scenario(_Model):
 
     def calibration_path(self) -> Path | None:
         """The calibration file that the loop uses, resolved against the scenario's folder;
-        None for "nominal" and "measure"."""
-        if self.calibration in ("nominal", "measure"):
+        None for "nominal", "measure" and "truth"."""
+        if self.calibration in CALIBRATION_SOURCES:
             return None
         path = Path(self.calibration)
         if path.is_absolute() or self._source_dir is None:

@@ -86,10 +86,25 @@ def test_snap_and_dataset_refuse_bad_options_with_one_line(tmp_path):
     assert not any(tmp_path.iterdir())  # nothing written
 
 
-def test_detect_prints_the_oems_of_a_snapped_frame(tmp_path):
+def test_calibrate_writes_the_calibration_and_the_rig_truth_and_detect_uses_it(tmp_path):
+    calibration = tmp_path / "rig" / "calibration.json"
+    result = oemtwin("calibrate", "paper-on-device", "--seed", "2", "--out", str(calibration))
+    assert result.returncode == 0, result.stderr
+    content = json.loads(calibration.read_text())
+    truth = json.loads((calibration.parent / "rig_truth.json").read_text())
+    assert content["schema"] == truth["schema"] == "oemtwin.calibration/1"
+    assert content["kind"] == "measured" and truth["kind"] == "rig_truth"
+    for key in ("pixel_size_um", "camera_matrix", "dist_coeffs", "stage_scale", "stage_theta_rad",
+                "projector"):
+        assert key in content and key in truth
+    assert content["measured_on"] == truth["measured_on"]
+    errors = json.loads(result.stdout)["errors_against_rig_truth"]
+    assert abs(errors["pixel_size_error_pct"]) <= 0.2 and errors["projector_rms_px"] <= 0.5
+    # The rig's pixel size is drawn from 1.5-1.8 um: the detector needs the measured one.
     out = tmp_path / "snap"
     assert oemtwin("snap", "paper-on-device", "--seed", "2", "--out", str(out)).returncode == 0
-    result = oemtwin("detect", str(out / "frame.tif"), "--scenario", "paper-on-device")
+    result = oemtwin("detect", str(out / "frame.tif"), "--scenario", "paper-on-device",
+                     "--calibration", str(calibration))
     assert result.returncode == 0, result.stderr
     found = json.loads(result.stdout)
     truth = json.loads((out / "truth.json").read_text())["oems"]
@@ -98,6 +113,25 @@ def test_detect_prints_the_oems_of_a_snapped_frame(tmp_path):
     for t in truth:
         nearest = min(((f["x_px"] - t["x_px"]) ** 2 + (f["y_px"] - t["y_px"]) ** 2) ** 0.5 for f in found)
         assert nearest <= 2.0
+    # This calibration describes seed 2's rig: a run of seed 3 refuses it, with one line.
+    refused = oemtwin("run", "paper-on-device", "--seed", "3", "--calibration", str(calibration),
+                      "--out", str(tmp_path / "run3"), "--quiet")
+    assert refused.returncode == 2 and "another rig" in refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1 and not (tmp_path / "run3").exists()
+
+
+def test_calibrate_refuses_bad_options_with_one_line(tmp_path):
+    for args in (("calibrate", "smoke", "--out", str(tmp_path / "calibration.txt")),
+                 ("calibrate", "smoke", "--seed", "-1", "--out", str(tmp_path / "c.json")),
+                 ("run", "smoke", "--calibration", str(tmp_path / "missing.json"),
+                  "--out", str(tmp_path / "r")),
+                 ("run", "smoke", "--calibration", "guess", "--out", str(tmp_path / "r")),
+                 ("sweep", "paper-on-device", "--repeats", "2", "--calibration",
+                  str(tmp_path / "one.json"), "--out", str(tmp_path / "s"))):
+        result = oemtwin(*args)
+        assert result.returncode == 2, args
+        assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+    assert not any(tmp_path.iterdir())  # nothing written
 
 
 def test_detect_refuses_unreadable_and_wrong_sized_images(tmp_path):

@@ -1,10 +1,12 @@
 """The ``oemtwin`` command line.
 
     oemtwin run SCENARIO [--seed N] [--out DIR] [--realtime] [--time-limit-s T] [--perception P]
-    oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR [--perception P]
+                         [--calibration C]
+    oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR [--perception P] [--calibration C]
+    oemtwin calibrate SCENARIO [--seed N] [--out calibration.json]
     oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
     oemtwin dataset SCENARIO --frames N [--time T] [--first-seed S] --out DIR
-    oemtwin detect IMAGE --scenario SCENARIO
+    oemtwin detect IMAGE --scenario SCENARIO [--calibration FILE]
 
 SCENARIO is a TOML file or the name of a built-in scenario (``paper-simulation``,
 ``paper-on-device``, ``smoke``). Bad input exits with status 2 and one line on stderr.
@@ -18,7 +20,8 @@ import os
 import sys
 from pathlib import Path
 
-from scenarios import ScenarioError, load_scenario
+from scenarios import Scenario, ScenarioError, load_scenario
+from scenarios.schema import CALIBRATION_SOURCES, central
 
 EXIT_BAD_INPUT = 2
 
@@ -42,6 +45,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress on stderr")
     run.add_argument("--perception", choices=("truth", "vision"), default=None,
                      help="override the scenario's perception")
+    run.add_argument("--calibration", default=None, metavar="C",
+                     help="override the scenario's calibration: nominal, measure, truth or a file")
     sweep = sub.add_parser("sweep", help="run seeds 0..N-1 in parallel and print Table I")
     sweep.add_argument("scenario")
     sweep.add_argument("--repeats", type=int, required=True)
@@ -49,6 +54,13 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", type=Path, required=True)
     sweep.add_argument("--perception", choices=("truth", "vision"), default=None,
                        help="override the scenario's perception")
+    sweep.add_argument("--calibration", default=None, metavar="C",
+                       help="override the scenario's calibration: nominal, measure or truth (per seed)")
+    calibrate = sub.add_parser("calibrate", help="calibrate the simulated rig's camera, stage and "
+                               "projector (III-C); writes calibration.json and rig_truth.json beside it")
+    calibrate.add_argument("scenario")
+    calibrate.add_argument("--seed", type=int, default=0)
+    calibrate.add_argument("--out", type=Path, default=Path("calibration.json"))
     snap = sub.add_parser("snap", help="write the camera frame at simulated time T and its truth")
     snap.add_argument("scenario")
     snap.add_argument("--seed", type=int, default=0)
@@ -64,6 +76,8 @@ def _parser() -> argparse.ArgumentParser:
     detect.add_argument("image", type=Path)
     detect.add_argument("--scenario", required=True,
                         help="the scenario whose OEM geometry and optics the image follows")
+    detect.add_argument("--calibration", type=Path, default=None,
+                        help="a calibration file whose pixel size to use (default: the scenario's)")
     return parser
 
 
@@ -74,16 +88,32 @@ def _positive(name: str, value: float | None) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    if args.command == "detect":
-        return _detect(args.image, args.scenario)
+    """The command line; bad input of any kind exits 2 with one line on stderr."""
+    from twin.calibration.camera import CalibrationError
+    from twin.calibration.file import CalibrationFileError
+
     try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
+        return _main(argv)
+    except (ScenarioError, CalibrationError, CalibrationFileError) as exc:
         print(f"oemtwin: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+
+
+def _main(argv: list[str] | None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "detect":
+        return _detect(args.image, args.scenario, args.calibration)
+    scenario = load_scenario(args.scenario)
     if getattr(args, "perception", None) is not None:
         scenario = scenario.model_copy(update={"perception": args.perception})
+    if getattr(args, "calibration", None) is not None:
+        scenario = _with_calibration(scenario, args.calibration)
+    if scenario.calibration_path() is not None and args.command in ("run", "sweep"):
+        from twin.calibration.file import read_calibration
+
+        read_calibration(scenario.calibration_path())  # a bad file fails before anything starts
+    if args.command == "calibrate":
+        return _calibrate(scenario, args.seed, args.out)
     if args.command == "run":
         _positive("--time-limit-s", args.time_limit_s)
         if args.seed < 0:
@@ -94,12 +124,8 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out or Path("runs") / f"{scenario.name}-seed{args.seed}"
         if not args.quiet:
             print(f"oemtwin: running {scenario.name} seed {args.seed} -> {out}", file=sys.stderr)
-        try:
-            record = run_scenario(scenario, args.seed, out, realtime=args.realtime,
-                                  progress=not args.quiet, time_limit_s=args.time_limit_s)
-        except ScenarioError as exc:
-            print(f"oemtwin: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
+        record = run_scenario(scenario, args.seed, out, realtime=args.realtime,
+                              progress=not args.quiet, time_limit_s=args.time_limit_s)
         timing = record.pop("_timing")
         print(json.dumps(record["metrics"], indent=2, sort_keys=True))
         if not args.quiet:
@@ -112,49 +138,77 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_BAD_INPUT
         from twin import snapshot
 
-        try:
-            if args.command == "snap":
-                if args.seed < 0:
-                    print(f"oemtwin: --seed must not be negative (got {args.seed})", file=sys.stderr)
-                    return EXIT_BAD_INPUT
-                truth = snapshot.snap(scenario, args.seed, args.time, args.out)
-                print(f"oemtwin: {args.out}/frame.tif at t={truth['t_s']} s, "
-                      f"{len(truth['oems'])} OEMs in view", file=sys.stderr)
-            else:
-                _positive("--frames", args.frames)
-                if args.first_seed < 0:
-                    print(f"oemtwin: --first-seed must not be negative (got {args.first_seed})",
-                          file=sys.stderr)
-                    return EXIT_BAD_INPUT
-                counts = snapshot.dataset(scenario, args.frames, args.out, args.time, args.first_seed)
-                print(f"oemtwin: {counts['images']} frames, {counts['annotations']} annotations "
-                      f"-> {args.out}", file=sys.stderr)
-        except ScenarioError as exc:
-            print(f"oemtwin: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
+        if args.command == "snap":
+            if args.seed < 0:
+                print(f"oemtwin: --seed must not be negative (got {args.seed})", file=sys.stderr)
+                return EXIT_BAD_INPUT
+            truth = snapshot.snap(scenario, args.seed, args.time, args.out)
+            print(f"oemtwin: {args.out}/frame.tif at t={truth['t_s']} s, "
+                  f"{len(truth['oems'])} OEMs in view", file=sys.stderr)
+        else:
+            _positive("--frames", args.frames)
+            if args.first_seed < 0:
+                print(f"oemtwin: --first-seed must not be negative (got {args.first_seed})",
+                      file=sys.stderr)
+                return EXIT_BAD_INPUT
+            counts = snapshot.dataset(scenario, args.frames, args.out, args.time, args.first_seed)
+            print(f"oemtwin: {counts['images']} frames, {counts['annotations']} annotations "
+                  f"-> {args.out}", file=sys.stderr)
         return 0
     if args.command == "sweep":
         _positive("--repeats", args.repeats)
         _positive("--jobs", args.jobs)
+        from scenarios.rig import has_ranges
         from twin.sweep import run_sweep
 
-        try:
-            table = run_sweep(scenario, args.scenario, args.repeats, args.out, jobs=args.jobs)
-        except ScenarioError as exc:
-            print(f"oemtwin: {exc}", file=sys.stderr)
+        if scenario.calibration_path() is not None and has_ranges(scenario) and args.repeats > 1:
+            print(f"oemtwin: scenario {scenario.name!r} draws a rig per seed, so one calibration file "
+                  "cannot serve a sweep: use --calibration measure", file=sys.stderr)
             return EXIT_BAD_INPUT
+
+        table = run_sweep(scenario, args.scenario, args.repeats, args.out, jobs=args.jobs)
         print(table, end="")
         return 0
     return EXIT_BAD_INPUT
 
 
-def _detect(image_path: Path, scenario_name: str) -> int:
-    """``oemtwin detect``: one JSON object per OEM found, best match first."""
-    try:
-        scenario = load_scenario(scenario_name)
-    except ScenarioError as exc:
-        print(f"oemtwin: {exc}", file=sys.stderr)
+def _with_calibration(scenario: Scenario, value: str) -> Scenario:
+    """The scenario with its calibration overridden from the command line (paths from the cwd)."""
+    if value not in CALIBRATION_SOURCES:
+        if not value.endswith(".json"):
+            raise ScenarioError(f'--calibration: "nominal", "measure", "truth" or a .json file, '
+                                f'got {value!r}')
+        value = str(Path(value).resolve())
+    return scenario.model_copy(update={"calibration": value})
+
+
+def _calibrate(scenario: Scenario, seed: int, out: Path) -> int:
+    """``oemtwin calibrate``: measure the simulated rig; calibration.json + rig_truth.json."""
+    if seed < 0:
+        print(f"oemtwin: --seed must not be negative (got {seed})", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if out.suffix != ".json" or out.is_dir():
+        print(f"oemtwin: --out {out}: must name a .json file", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    from twin.calibration.accuracy import calibration_errors
+    from twin.calibration.file import to_loop_calibration
+    from twin.calibration.simulated import calibrate_simulated
+    from twin.records import dumps_json, write_files_atomic
+
+    content, truth = calibrate_simulated(
+        scenario, seed, lambda message: print(f"oemtwin: {message}", file=sys.stderr))
+    errors = calibration_errors(to_loop_calibration(content), to_loop_calibration(truth))
+    write_files_atomic({out: dumps_json(content), out.parent / "rig_truth.json": dumps_json(truth)})
+    print(f"oemtwin: {out} and {out.parent / 'rig_truth.json'} written", file=sys.stderr)
+    print(json.dumps({"quality": content["quality"],
+                      "errors_against_rig_truth": {k: round(v, 6) for k, v in errors.items()}},
+                     indent=2, sort_keys=True))
+    return 0
+
+
+def _detect(image_path: Path, scenario_name: str, calibration_path: Path | None) -> int:
+    """``oemtwin detect``: one JSON object per OEM found, best match first."""
+    scenario = load_scenario(scenario_name)
     import cv2
     import numpy as np
 
@@ -182,7 +236,13 @@ def _detect(image_path: Path, scenario_name: str) -> int:
         print(f"oemtwin: {image_path}: {image.dtype} pixels; expected 8- or 16-bit", file=sys.stderr)
         return EXIT_BAD_INPUT
     bit_depth = 8 if image.dtype == np.uint8 else optics.bit_depth
-    detector = OemDetector(CogwheelGeometry.from_config(scenario.oems), optics.pixel_size_um,
+    if calibration_path is not None:
+        from twin.calibration.file import read_calibration
+
+        pixel_size_um = read_calibration(calibration_path)[1].pixel_size_um
+    else:
+        pixel_size_um = central(optics.pixel_size_um)
+    detector = OemDetector(CogwheelGeometry.from_config(scenario.oems), pixel_size_um,
                            bit_depth=bit_depth)
     print(json.dumps([d.as_dict() for d in detector.detect(image)], indent=2))
     return 0

@@ -72,8 +72,12 @@ class EventLog:
 class Controller:
     def __init__(self, scenario: Scenario, seed: int, devices: Devices, scheduler: Scheduler,
                  progress: bool = False,
-                 event_listeners: list[Callable[[dict[str, Any]], None]] | None = None) -> None:
+                 event_listeners: list[Callable[[dict[str, Any]], None]] | None = None,
+                 calibration: LoopCalibration | None = None) -> None:
+        """``calibration``: what the loop takes for its camera, stage and projector (default:
+        the scenario's nominal values)."""
         self.scenario = scenario
+        self.calibration = calibration if calibration is not None else LoopCalibration.nominal(scenario)
         self.seed = seed
         self.devices = devices
         self.scheduler = scheduler
@@ -88,6 +92,8 @@ class Controller:
         self.end_s: float | None = None
         self.tasks: list[OemTask] = []
         self.vision_score: Any = None  # set by the composition layer to score vision runs
+        self.calibration_files: dict[str, str] = {}  # set by the composition layer: recorded beside
+        self.calibration_summary: dict[str, Any] = {"source": "nominal"}  # result.json
         self._initialise()
 
     # ------------------------------------------------------------------ init (III-I1)
@@ -95,16 +101,15 @@ class Controller:
         sc = self.scenario
         self.oem_radius_um = sc.oems.outer_diameter_um / 2
         self.clearance_radius_um = sc.oems.clearance_radius_um
-        self.calibration = LoopCalibration.nominal(sc)
         self.camera_field_um = self.calibration.field_um()
+        self.reach_um = self._reach_um()
         self.ready = False
         self.vision: VisionPerception | None = None
         self.perception_listeners: list[Callable[[float, Observation, np.ndarray, np.ndarray], None]] = []
         if sc.perception == "vision":
             if self.devices.camera is None:
                 raise ValueError("vision perception needs a camera")
-            self.vision = VisionPerception(sc, self.calibration, self.devices.camera,
-                                           self.devices.stage.get_limits_um())
+            self.vision = VisionPerception(sc, self.calibration, self.devices.camera, self.reach_um)
             self.surveyed = False  # the stage process builds M and finds the OEMs first
             self.scheduler.paused = True
             return
@@ -177,17 +182,16 @@ class Controller:
              mo.max_angular_acceleration_rad_s2, mo.max_angular_speed_rad_s))
         self.wander = WanderDraws([stream(self.seed, STREAM_WANDER, k) for k in range(mo.count)],
                                   len(self.movers.pos), self.movers.n_oems)
-        optics = sc.optics
         pattern_radius = sc.oems.pattern_diameter_um / 2
-        self.space = OperatingSpace(optics.projector_field_width_um / 2 - pattern_radius,
-                                    optics.projector_field_height_um / 2 - pattern_radius)
+        # The operating space: where an OEM's whole pattern lies inside the projected field.
+        self.space = OperatingSpace(*self.calibration.projector_reach_um(pattern_radius))
         self.stage_xy = self._axis_now()
         self.box = self.space.box(self.stage_xy)
-        dmd = self.devices.projector.get_resolution_px()
-        self.dmd_centre = (np.array(dmd, float) - 1.0) / 2  # the DMD's optical centre
-        self.um_per_dmd_px = np.array([optics.projector_field_width_um / dmd[0],
-                                       optics.projector_field_height_um / dmd[1]])
-        self.pattern_radius_px = pattern_radius / float(self.um_per_dmd_px.mean())
+        if tuple(self.devices.projector.get_resolution_px()) != self.calibration.projector.resolution_px:
+            raise ValueError(f"the calibration's DMD is {self.calibration.projector.resolution_px} px, "
+                             f"the projector's {self.devices.projector.get_resolution_px()}")
+        self.dmd_rotation_rad, um_per_dmd_px = self.calibration.dmd_frame()
+        self.pattern_radius_px = pattern_radius / um_per_dmd_px
         self.dt_s = 1.0 / sc.modules.kinematics.rate_hz
         self.tasks = [OemTask() for _ in range(len(oem_xy))]
         self.last_inside_s = np.zeros(len(oem_xy))
@@ -199,10 +203,16 @@ class Controller:
         """The optical axis on the map, from the stage's odometry through the calibration."""
         return self.calibration.axis_um(np.asarray(self.devices.stage.get_position_um(), float))
 
+    def _reach_um(self) -> tuple[float, float, float, float]:
+        """Bounds on the map of where the stage can put the optical axis."""
+        x0, y0, x1, y1 = self.devices.stage.get_limits_um()
+        corners = np.array([self.calibration.axis_um(c) for c in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))])
+        (a0, b0), (a1, b1) = corners.min(axis=0), corners.max(axis=0)
+        return float(a0), float(b0), float(a1), float(b1)
+
     def _move_stage_to(self, axis_um: np.ndarray) -> float:
         """Start a stage move that brings the optical axis to ``axis_um`` (map); returns its duration."""
-        odometry = np.linalg.solve(self.calibration.stage_scale * _rotation(self.calibration.stage_theta_rad),
-                                   np.asarray(axis_um, float))
+        odometry = self.calibration.odometry_um(axis_um)
         x0, y0, x1, y1 = self.devices.stage.get_limits_um()
         return self.devices.stage.set_position_um(float(np.clip(odometry[0], x0, x1)),
                                                   float(np.clip(odometry[1], y0, y1)))
@@ -481,8 +491,9 @@ class Controller:
         box = self.box
         lit = ((xy[:, 0] >= box[0]) & (xy[:, 0] <= box[2]) & (xy[:, 1] >= box[1])
                & (xy[:, 1] <= box[3]) & self.oem_seen & m.enabled[: m.n_oems])
-        uv = (xy[lit] - self.stage_xy) / self.um_per_dmd_px + self.dmd_centre
-        self.devices.projector.show_patterns_px(uv, m.theta[: m.n_oems][lit], self.pattern_radius_px)
+        uv = self.calibration.map_to_dmd_px(xy[lit], self.stage_xy)
+        self.devices.projector.show_patterns_px(uv, m.theta[: m.n_oems][lit] - self.dmd_rotation_rad,
+                                                self.pattern_radius_px)
 
     def record_step(self, now_s: float) -> None:
         if not self.ready:
@@ -523,7 +534,7 @@ class Controller:
             if sc.stage.max_wait_s > 0 and waits and max(waits) > sc.stage.max_wait_s:
                 serve_first = int(np.argmax(waits))
             target = plan_stage(paths, np.asarray(path_speeds), self.stage_xy, self.space,
-                                sc.stage.max_speed_mm_s * 1e3, self.devices.stage.get_limits_um(),
+                                sc.stage.max_speed_mm_s * 1e3, self.reach_um,
                                 sc.stage.candidate_count, sc.stage.min_gain,
                                 float(np.hypot(*self.movers.vel[: self.movers.n_oems].T).sum()),
                                 serve_first)
@@ -558,22 +569,19 @@ class Controller:
 
         Runs before any other module, field off; then assigns the first targets.
         """
-        x0, y0, x1, y1 = self.devices.stage.get_limits_um()
-        half_w, half_h = self.camera_field_um[0] / 2, self.camera_field_um[1] / 2
-        xs = np.arange(x0 + half_w, max(x0 + half_w, x1 - half_w) + 0.9 * half_w, 1.8 * half_w)
-        ys = np.arange(y0 + half_h, max(y0 + half_h, y1 - half_h) + 0.9 * half_h, 1.8 * half_h)
         seen_ever = self.oem_seen.copy()
-        for y in ys:
-            for x in (xs if len(seen_ever) and not seen_ever.all() else []):
-                duration = self.devices.stage.set_position_um(float(min(x, x1)), float(min(y, y1)))
-                yield self.scheduler.wait(duration, priority=0)
-                while self.devices.stage.is_busy():
-                    yield self.scheduler.wait(1.0 / self.scheduler.tick_hz, priority=0)
-                assert self.devices.pose_sensor is not None
-                xy, _theta, seen = self.devices.pose_sensor.oem_poses_um()
-                fresh = seen & ~seen_ever
-                self.oem_xy[fresh] = xy[fresh]
-                seen_ever |= seen
+        for axis in self._survey_tiles():
+            if not len(seen_ever) or seen_ever.all():
+                break
+            duration = self._move_stage_to(np.array(axis))
+            yield self.scheduler.wait(duration, priority=0)
+            while self.devices.stage.is_busy():
+                yield self.scheduler.wait(1.0 / self.scheduler.tick_hz, priority=0)
+            assert self.devices.pose_sensor is not None
+            xy, _theta, seen = self.devices.pose_sensor.oem_poses_um()
+            fresh = seen & ~seen_ever
+            self.oem_xy[fresh] = xy[fresh]
+            seen_ever |= seen
         if not seen_ever.all():
             missing = np.flatnonzero(~seen_ever).tolist()
             raise RuntimeError(f"the initial survey did not find OEMs {missing}")
@@ -587,8 +595,9 @@ class Controller:
         self.scheduler.paused = False
 
     def _survey_tiles(self) -> list[tuple[float, float]]:
-        """Stage odometry positions whose camera fields tile the stage's reach (overlapping)."""
-        x0, y0, x1, y1 = self.devices.stage.get_limits_um()
+        """Optical-axis positions (map) whose camera fields tile the stage's reach, overlapping
+        by a tenth of a field, in serpentine order (short stage moves)."""
+        x0, y0, x1, y1 = self.reach_um
         half_w, half_h = self.camera_field_um[0] / 2, self.camera_field_um[1] / 2
         xs = np.linspace(x0 + half_w, x1 - half_w, max(int(np.ceil((x1 - x0) / (1.8 * half_w))), 1))
         ys = np.linspace(y0 + half_h, y1 - half_h, max(int(np.ceil((y1 - y0) / (1.8 * half_h))), 1))
@@ -596,7 +605,6 @@ class Controller:
             xs = np.array([(x0 + x1) / 2])
         if y1 - y0 <= 2 * half_h:
             ys = np.array([(y0 + y1) / 2])
-        # Serpentine order: short stage moves.
         return [(float(x), float(y)) for row, y in enumerate(ys)
                 for x in (xs if row % 2 == 0 else xs[::-1])]
 
@@ -610,12 +618,12 @@ class Controller:
         found_xy: list[np.ndarray] = []
         found_theta: list[float] = []
         found_apt: list[np.ndarray] = []
-        for x, y in self._survey_tiles():
-            duration = self.devices.stage.set_position_um(x, y)
+        for axis in self._survey_tiles():
+            duration = self._move_stage_to(np.array(axis))
             yield self.scheduler.wait(duration, priority=0)
             while self.devices.stage.is_busy():
                 yield self.scheduler.wait(1.0 / self.scheduler.tick_hz, priority=0)
-            observation = self.vision.observe(np.array([x, y]))
+            observation = self.vision.observe(np.asarray(self.devices.stage.get_position_um(), float))
             self.vision.stitch(observation)
             for k in range(len(observation.xy_um)):
                 p = observation.xy_um[k]
@@ -662,11 +670,6 @@ class Controller:
                            end_s)
         if self.end_s is None:
             self.end_s = end_s
-
-
-def _rotation(theta_rad: float) -> np.ndarray:
-    c, s = np.cos(theta_rad), np.sin(theta_rad)
-    return np.array([[c, -s], [s, c]])
 
 
 @dataclass

@@ -62,5 +62,25 @@ def write_text_atomic(path: Path, text: str) -> None:
         raise
 
 
+def write_files_atomic(files: dict[Path, str]) -> None:
+    """Write several files, each through a temporary sibling; the renames come only after every
+    file is written, so a failure leaves none of them half-written."""
+    staged: list[tuple[Path, Path]] = []
+    try:
+        for path, text in files.items():
+            path = Path(path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+            staged.append((Path(temporary), path))
+            with os.fdopen(handle, "w", encoding="utf-8") as stream:
+                stream.write(text)
+        for temporary, path in staged:
+            os.replace(temporary, path)
+    except BaseException:
+        for temporary, _path in staged:
+            temporary.unlink(missing_ok=True)
+        raise
+
+
 def read_result(run_dir: Path) -> dict[str, Any]:
     return json.loads((Path(run_dir) / "result.json").read_text(encoding="utf-8"))

@@ -5,7 +5,9 @@ from __future__ import annotations
 import gc
 import json
 import platform
+import sys
 import time
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -14,7 +16,12 @@ import numpy as np
 
 from analysis.metrics import table_one_metrics
 from hardware.simulated import SimulatedRig
-from scenarios import Scenario, scenario_sha256
+from scenarios import Scenario, ScenarioError, scenario_sha256
+from scenarios.schema import CALIBRATION_SOURCES
+from twin.calibration import LoopCalibration
+from twin.calibration.accuracy import calibration_errors
+from twin.calibration.file import CalibrationFileError, read_calibration, to_loop_calibration
+from twin.calibration.simulated import calibrate_simulated, rig_identity
 from twin.control import Controller, Devices
 from twin.engine import Scheduler
 from twin.records import RESULT_SCHEMA, dumps_json, write_record
@@ -47,6 +54,8 @@ class VisionScore:
 
     def __init__(self, rig: SimulatedRig, oem_radius_um: float, pixel_size_um: float) -> None:
         self.rig = rig
+        turn = -rig.parameters.camera_rotation_rad
+        self.device_to_map = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
         self.radius_um = oem_radius_um
         self.radius_px = oem_radius_um / pixel_size_um
         self.frames: list[dict[str, Any]] = []
@@ -64,11 +73,11 @@ class VisionScore:
         found = [d.as_dict() for d in observation.detections]
         self.frames.append(detection_scores(found, truth, self.radius_px))
         if self.identity is None:
-            all_truth = np.asarray(self.rig.world.oem_xy_um)
+            all_truth = np.asarray(self.rig.world.oem_xy_um) @ self.device_to_map.T
             pairs = match_detections(loop_xy, all_truth, 2 * self.radius_um)
             self.identity = {t: k for k, t in pairs}
         inner = self.rig.oems_in_view(margin_px=self.radius_px)
-        for truth_id, xy in zip(inner["ids"], inner["xy_um"]):
+        for truth_id, xy in zip(inner["ids"], inner["xy_um"] @ self.device_to_map.T):
             self.oem_frames += 1
             k = self.identity.get(int(truth_id))
             if k is not None and loop_seen[k] and np.hypot(*(loop_xy[k] - xy)) <= self.radius_um:
@@ -86,16 +95,66 @@ class VisionScore:
         }
 
 
+def loop_calibration(scenario: Scenario, seed: int, rig: SimulatedRig,
+                     progress: Callable[[str], None] = lambda _message: None
+                     ) -> tuple[LoopCalibration, dict[str, str], dict[str, Any]]:
+    """The calibration that the loop uses, the files that record it, and its errors.
+
+    ``scenario.calibration``: "nominal" (the scenario's values), "measure" (the
+    simulated rig is calibrated first, on a copy of itself), "truth" (the rig's true
+    values, a reference) or a calibration file, which must describe this run's rig
+    when it names one. Files: ``rig_truth.json``
+    always, ``calibration.json`` when measured or read. Raises CalibrationFileError
+    or CalibrationError (one line).
+    """
+    identity = rig_identity(scenario, seed, rig)
+    truth = {**rig.calibration_truth(), "measured_on": identity}
+    files = {"rig_truth.json": dumps_json(truth)}
+    if scenario.calibration == "nominal":
+        calibration = LoopCalibration.nominal(scenario)
+    elif scenario.calibration == "truth":
+        calibration = to_loop_calibration(truth, "rig truth")
+    elif scenario.calibration == "measure":
+        content, _truth = calibrate_simulated(scenario, seed, progress)
+        calibration = to_loop_calibration(content, "the measured calibration")
+        files["calibration.json"] = dumps_json(content)
+    else:
+        path = scenario.calibration_path()
+        assert path is not None
+        content, calibration = read_calibration(path)
+        named = (content.get("measured_on") or {}).get("rig_parameters_sha256")
+        if named is not None and named != identity["rig_parameters_sha256"]:
+            on = content["measured_on"]
+            raise CalibrationFileError(
+                f"{path}: it describes another rig ({on.get('scenario')} seed {on.get('seed')}) than "
+                f"this run's; calibrate this one: oemtwin calibrate {scenario.name} --seed {seed} "
+                f"--out calibration.json")
+        files["calibration.json"] = dumps_json(content)
+    errors = calibration_errors(calibration, to_loop_calibration(truth, "rig truth"))
+    summary = {"source": scenario.calibration if scenario.calibration in CALIBRATION_SOURCES else "file",
+               "kind": calibration.kind, "errors": {k: round(v, 6) for k, v in errors.items()}}
+    return calibration, files, summary
+
+
 def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bool = False
              ) -> tuple[Scheduler, SimulatedRig, Controller, dict[int, dict[str, Any]]]:
     """The scheduler, the simulated rig and the control loop of one run, wired together.
 
     The returned dict fills with the rig's truth about each OEM at the moment the
-    loop declares it failed (for scoring the loop's decision).
+    loop declares it failed (for scoring the loop's decision). The controller's
+    ``calibration_files`` and ``calibration_summary`` hold what
+    :func:`loop_calibration` gave.
     """
     scheduler = Scheduler(tick_hz=scenario.engine.tick_hz, realtime=realtime)
     rig = SimulatedRig(scenario, seed, clock_s=scheduler.now_s)
     vision = scenario.perception == "vision"
+    if not vision and rig.parameters.camera_rotation_rad != 0.0:
+        raise ScenarioError(f"scenario {scenario.name!r}: truth perception reports OEMs in the "
+                            "device's frame, so optics.camera_rotation_rad must be 0 (the loop's map "
+                            "has the camera's axes)")
+    say = (lambda message: print(f"calibration: {message}", file=sys.stderr)) if progress else \
+        (lambda _message: None)
+    calibration, files, summary = loop_calibration(scenario, seed, rig, say)
     # The loop gets the ground-truth sensor only when the scenario asks for it.
     devices = Devices(rig.stage, rig.projector, rig.field,
                       pose_sensor=None if vision else rig.pose_sensor,
@@ -107,10 +166,12 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
             failure_truth[row["oem"]] = rig.oem_truth(row["oem"])
 
     controller = Controller(scenario, seed, devices, scheduler, progress=progress,
-                            event_listeners=[score_failure])
+                            event_listeners=[score_failure], calibration=calibration)
+    controller.calibration_files = files
+    controller.calibration_summary = summary
     if vision:
         controller.vision_score = VisionScore(rig, scenario.oems.outer_diameter_um / 2,
-                                              scenario.optics.pixel_size_um)
+                                              rig.optics.camera.pixel_size_um)
         controller.perception_listeners.append(controller.vision_score)
     controller.attach()
     return scheduler, rig, controller, failure_truth
@@ -151,6 +212,7 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
             "events.jsonl": events,
             "trajectories.csv": trajectory,
             "timing.json": dumps_json(timing),
+            **controller.calibration_files,
         })
     # Drop OMPL-backed and numba-backed objects before the interpreter exits.
     del controller, rig, scheduler
@@ -191,6 +253,7 @@ def _result(scenario: Scenario, seed: int, controller: Controller, rig: Simulate
         "servo_restarts": controller.servo_restarts,
         "physics": scenario.physics,
         "perception": scenario.perception,
+        "calibration": controller.calibration_summary,
     }
     score = getattr(controller, "vision_score", None)
     if score is not None:

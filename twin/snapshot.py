@@ -61,10 +61,10 @@ def dataset(scenario: Scenario, frames: int, out_dir: Path, time_s: float = 0.0,
     """
     files: dict[str, str | bytes] = {}
     images, annotations = [], []
-    radius_px = scenario.oems.outer_diameter_um / 2 / scenario.optics.pixel_size_um
     for k in range(frames):
         seed = first_seed + k
         image, truth = frame_at(scenario, seed, time_s)
+        radius_px = scenario.oems.outer_diameter_um / 2 / truth["optics"]["pixel_size_um"]
         name = f"images/frame_{k:05d}.tif"
         files[name] = _encode_tiff(image)
         images.append({"id": k, "file_name": name, "width": int(image.shape[1]),

@@ -50,7 +50,7 @@ def find_dots(image: np.ndarray, dot_diameter_px: float) -> np.ndarray:
                                              iterations=int(dot_diameter_px)),
                                   (0, 0), dot_diameter_px)
     darkness = np.clip(1.0 - frame / np.maximum(background, 1.0), 0.0, 1.0)
-    peak = float(np.percentile(darkness, 99.5))
+    peak = float(cv2.GaussianBlur(darkness, (0, 0), 2.0).max())  # the darkest dot, noise smoothed
     if peak < 0.2:
         raise CalibrationError("no dot-grid target in view: the frame has no dark dots")
     binary = (darkness > peak / 2).astype(np.uint8)
@@ -91,7 +91,7 @@ def index_grid(centres_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a = steps[np.argmax(steps[:, 0])]  # the neighbour most toward +u
     b = steps[np.argmax(steps[:, 1])]  # the neighbour most toward +v
     pitch = float(np.mean(np.hypot(*steps.T)))
-    if abs(np.cross(a, b)) < 0.5 * pitch**2:
+    if abs(a[0] * b[1] - a[1] * b[0]) < 0.5 * pitch**2:
         raise CalibrationError("the dots do not form a square grid")
     index = np.zeros((n, 2), int)
     reached = np.zeros(n, bool)

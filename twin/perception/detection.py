@@ -50,11 +50,14 @@ class DetectorSettings:
     scale: float = 0.5
     bilateral_diameter_px: int = 5
     bilateral_sigma_level: float = 30.0
-    threshold_offset_level: float = 6.0
+    threshold_offset_level: float = 6.0  # the glare ceiling lies this much above the background
+    threshold_share: float = 0.13  # darker than the local background by this share: an object
     opening_px: int = 3
     min_blob_share: float = 0.08  # of m_a: smaller components are noise
     area_bounds: tuple[float, float] = (0.55, 1.35)  # of m_a
-    size_bounds: tuple[float, float] = (0.75, 1.2)  # of m_s
+    # of m_s; the upper bound leaves room for a piece of debris touching the rim (it extends
+    # the box, not the APT match: a damaged OEM with debris measured 1.2 m_s, APT error 0.004)
+    size_bounds: tuple[float, float] = (0.75, 1.4)
     # Blobs cluster when their centroids are closer than this share of m_s. The paper
     # says 1/2; the two halves of a ring broken on the side opposite its aperture
     # lie up to about 0.7 m_s apart, so that 1/2 would lose such a damaged OEM.
@@ -142,9 +145,17 @@ class OemDetector:
         sample = sample[sample < 250]
         background = int(np.percentile(sample, 90)) if sample.size else 255
         ceiling = background + 2 * int(s.threshold_offset_level)
-        local_mean = cv2.stackBlur(np.minimum(smooth, np.uint8(min(ceiling, 255))),
+        clipped = np.minimum(smooth, np.uint8(min(ceiling, 255)))
+        # The local background: a closing wider than an OEM removes every dark object smaller
+        # than that (OEMs, debris, structure edges) but keeps large dark regions (outside the
+        # device), then a box mean smooths it. A plain local mean is pulled down by dark
+        # structures beside an OEM, and the OEM's translucent body then reads as background.
+        box = cv2.getStructuringElement(cv2.MORPH_RECT, (self.block_px, self.block_px))
+        local_mean = cv2.stackBlur(cv2.morphologyEx(clipped, cv2.MORPH_CLOSE, box),
                                    (self.block_px, self.block_px))
-        dark = cv2.compare(cv2.add(smooth, int(s.threshold_offset_level)), local_mean, cv2.CMP_LT)
+        # dark: below the background's envelope by a share (the translucent body absorbs about
+        # a fifth of the light; noise and the envelope's bias stay within a few per cent)
+        dark = cv2.compare(smooth, cv2.multiply(local_mean, 1.0 - s.threshold_share), cv2.CMP_LT)
         binary = (dark > 0).astype(np.uint8)
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (s.opening_px, s.opening_px))
         return cv2.morphologyEx(binary, cv2.MORPH_OPEN, kernel)

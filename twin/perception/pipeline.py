@@ -57,7 +57,7 @@ class VisionPerception:
         detections = self.detector.detect(frame.image)
         uv = np.array([[d.x_px, d.y_px] for d in detections]).reshape(-1, 2)
         xy = self.calibration.pixels_to_map_um(uv, axis)
-        theta = np.array([d.theta_rad for d in detections]) + self.calibration.camera_rotation_rad
+        theta = np.array([d.theta_rad for d in detections])  # the map's axes are the camera's
         rings = self.detector.settings.rings
         apt = np.array([d.apt for d in detections], float).reshape(len(detections), rings)
         labeled = label_obstacles(frame.image, self.bit_depth, self.calibration.pixel_size_um,
