@@ -15,13 +15,16 @@ from twin.perception.detection import OemDetector
 UNSEEN_SEEDS = range(100, 110)
 
 
-def detector_for(scenario) -> OemDetector:
-    return OemDetector(CogwheelGeometry.from_config(scenario.oems), scenario.optics.pixel_size_um,
+def detector_for(rig: SimulatedRig) -> OemDetector:
+    """The detector at the rig's pixel size (each seed of paper-on-device draws its own; the
+    loop is given the measured one, within 0.01 %)."""
+    scenario = rig.scenario
+    return OemDetector(CogwheelGeometry.from_config(scenario.oems), rig.optics.camera.pixel_size_um,
                        bit_depth=scenario.optics.bit_depth)
 
 
-def gate_px(scenario) -> float:
-    return scenario.oems.outer_diameter_um / 2 / scenario.optics.pixel_size_um
+def gate_px(rig: SimulatedRig) -> float:
+    return rig.scenario.oems.outer_diameter_um / 2 / rig.optics.camera.pixel_size_um
 
 
 def score_frame(rig: SimulatedRig, detector: OemDetector, gate: float) -> dict:
@@ -33,9 +36,8 @@ def score_frame(rig: SimulatedRig, detector: OemDetector, gate: float) -> dict:
 @pytest.fixture(scope="module")
 def unseen_summary():
     scenario = load_scenario("paper-on-device")
-    detector = detector_for(scenario)
-    frames = [score_frame(SimulatedRig(scenario, seed, clock_s=lambda: 0.0), detector,
-                          gate_px(scenario)) for seed in UNSEEN_SEEDS]
+    rigs = [SimulatedRig(scenario, seed, clock_s=lambda: 0.0) for seed in UNSEEN_SEEDS]
+    frames = [score_frame(rig, detector_for(rig), gate_px(rig)) for rig in rigs]
     return summarise(frames)
 
 
@@ -79,7 +81,7 @@ def _pairs_rig(damaged_share: float) -> tuple[SimulatedRig, object]:
 
 def test_touching_pairs_are_all_found():
     rig, scenario = _pairs_rig(damaged_share=0.0)
-    scores = score_frame(rig, detector_for(scenario), gate_px(scenario))
+    scores = score_frame(rig, detector_for(rig), gate_px(rig))
     assert scores["true_positives"] == 12 and scores["false_positives"] == 0
     assert max(scores["position_errors_px"]) <= 2.0
 
@@ -87,7 +89,7 @@ def test_touching_pairs_are_all_found():
 def test_touching_and_damaged_oems_are_found():
     rig, scenario = _pairs_rig(damaged_share=0.5)
     assert (rig.oem_damage[:, 1] > 0).sum() >= 3
-    scores = score_frame(rig, detector_for(scenario), gate_px(scenario))
+    scores = score_frame(rig, detector_for(rig), gate_px(rig))
     assert scores["true_positives"] >= 11 and scores["false_positives"] == 0
 
 
@@ -95,13 +97,13 @@ def test_a_frame_without_oems_gives_no_detections():
     scenario = load_scenario("paper-on-device")
     rig = SimulatedRig(scenario, 101, clock_s=lambda: 0.0)
     rig.world.oem_xy_um = np.full((scenario.oems.count, 2), -5000.0)  # off the device
-    assert detector_for(scenario).detect(rig.camera.snap().image) == []
+    assert detector_for(rig).detect(rig.camera.snap().image) == []
 
 
 def test_the_detector_refuses_a_colour_image():
-    scenario = load_scenario("paper-on-device")
+    rig = SimulatedRig(load_scenario("paper-on-device"), 0, clock_s=lambda: 0.0)
     with pytest.raises(ValueError, match="single-channel"):
-        detector_for(scenario).detect(np.zeros((64, 64, 3), np.uint16))
+        detector_for(rig).detect(np.zeros((64, 64, 3), np.uint16))
 
 
 def test_matching_is_one_to_one_within_the_gate():
@@ -117,6 +119,6 @@ def test_oems_are_found_when_half_the_frame_is_off_the_device(seed):
     x0, y0, x1, y1 = rig.stage.get_limits_um()
     rig.stage.set_position_um(x0 + 300.0, y1 - 300.0)  # the field hangs over a corner
     clock[0] = 30.0
-    scores = score_frame(rig, detector_for(scenario), gate_px(scenario))
+    scores = score_frame(rig, detector_for(rig), gate_px(rig))
     assert scores["true_positives"] + scores["false_negatives"] >= 1
     assert scores["false_negatives"] == 0 and scores["false_positives"] == 0

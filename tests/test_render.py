@@ -53,7 +53,7 @@ def test_every_oem_of_a_rendered_frame_is_found_within_2_px(seed):
     truth = rig.frame_truth()
     assert len(truth["oems"]) == scenario.oems.count  # the camera sees the whole small device
     centres = np.array([[o["x_px"], o["y_px"]] for o in truth["oems"]])
-    radius_px = scenario.oems.outer_diameter_um / 2 / scenario.optics.pixel_size_um
+    radius_px = scenario.oems.outer_diameter_um / 2 / rig.optics.camera.pixel_size_um
     errors = match(simple_oem_detector(image, radius_px), centres)
     assert errors.max() <= 2.0, errors
 

@@ -109,7 +109,11 @@ class Controller:
         if sc.perception == "vision":
             if self.devices.camera is None:
                 raise ValueError("vision perception needs a camera")
-            self.vision = VisionPerception(sc, self.calibration, self.devices.camera, self.reach_um)
+            # M starts at the map's origin (the labeled map has no offset); the reach of a
+            # turned stage may extend to negative coordinates, off the device.
+            x0, y0, x1, y1 = self.reach_um
+            self.vision = VisionPerception(sc, self.calibration, self.devices.camera,
+                                           (max(x0, 0.0), max(y0, 0.0), x1, y1))
             self.surveyed = False  # the stage process builds M and finds the OEMs first
             self.scheduler.paused = True
             return
