@@ -20,7 +20,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 # error -> bound (absolute value), as issue 5 states them
 BOUNDS = {"pixel_size_error_pct": 0.2, "reprojection_rms_px": 0.2, "stage_theta_error_deg": 0.05,

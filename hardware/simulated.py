@@ -481,10 +481,12 @@ class SimulatedRig:
         xy = self.world.oem_xy_um[oem]
         axis = o.axis_um()
         in_camera = bool(o.camera.sees(xy[None, :], axis)[0])
-        rel = (xy - axis) @ rotation(o.camera.rotation_rad)
-        half = np.array(o.projector.field_um) / 2
+        rel = (xy - axis) @ rotation(o.camera.rotation_rad)  # the camera's frame
+        dmd = o.projector.camera_um_to_dmd(rel[None, :])[0]
+        w, h = o.projector.resolution_px
+        in_projector = bool(0 <= dmd[0] <= w - 1 and 0 <= dmd[1] <= h - 1)
         return {"xy_um": [round(float(xy[0]), 3), round(float(xy[1]), 3)],
-                "in_camera": in_camera, "in_projector": bool(np.all(np.abs(rel) <= half))}
+                "in_camera": in_camera, "in_projector": in_projector}
 
     def oems_in_view(self, margin_px: float) -> dict[str, np.ndarray]:
         """Truth of the OEMs whose centre the camera sees ``margin_px`` inside its frame:

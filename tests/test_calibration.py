@@ -77,7 +77,7 @@ def test_the_nominal_calibration_is_not_the_truth_of_a_drawn_rig(calibrated):
     from twin.calibration import LoopCalibration
 
     scenario = load_scenario("paper-on-device")
-    content, truth = calibrated[SEEDS[0]]
+    _content, truth = calibrated[SEEDS[0]]
     errors = calibration_errors(LoopCalibration.nominal(scenario), to_loop_calibration(truth))
     assert abs(errors["pixel_size_error_pct"]) > 0.2 or abs(errors["stage_theta_error_deg"]) > 0.05
     assert errors["projector_rms_px"] > 1.0
@@ -87,7 +87,7 @@ def test_calibration_files_round_trip_and_bad_ones_fail_with_one_line(tmp_path, 
     content, _truth = calibrated[SEEDS[0]]
     good = tmp_path / "calibration.json"
     good.write_text(json.dumps(content))
-    data, loop = read_calibration(good)
+    _data, loop = read_calibration(good)
     assert loop.kind == "measured" and loop.pixel_size_um == content["pixel_size_um"]
     cases = {
         "missing.json": None,

@@ -59,9 +59,10 @@ def _dep_run(out: Path, hash_seed: str) -> None:
 
 
 def test_dep_physics_runs_are_byte_identical_across_processes(tmp_path):
+    # paper-on-device draws its rig and measures it first: the calibration is part of the run
     _dep_run(tmp_path / "a", "7")
     _dep_run(tmp_path / "b", "9001")
-    for name in FILES:
+    for name in (*FILES, "calibration.json", "rig_truth.json"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
 
 

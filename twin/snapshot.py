@@ -12,6 +12,7 @@ import numpy as np
 
 from scenarios import Scenario, scenario_sha256
 from twin.records import dumps_json, write_record
+from hardware.simulated import SimulatedRig
 from twin.run import assemble
 
 COCO_CATEGORIES = [{"id": 1, "name": "oem"}, {"id": 2, "name": "debris"}, {"id": 3, "name": "cell"}]
@@ -25,9 +26,16 @@ def _encode_tiff(image: np.ndarray) -> bytes:
 
 
 def frame_at(scenario: Scenario, seed: int, time_s: float) -> tuple[np.ndarray, dict[str, Any]]:
-    """Run the loop to ``time_s`` (simulated s), snap the rig's camera; (frame, truth)."""
-    scheduler, rig, controller, _ = assemble(scenario, seed)
-    end_s = scheduler.run(time_s) if time_s > 0 else 0.0
+    """Run the loop to ``time_s`` (simulated s), snap the rig's camera; (frame, truth).
+
+    At time 0 nothing has moved yet: the rig alone is built (no loop, no calibration).
+    """
+    if time_s > 0:
+        scheduler, rig, controller, _ = assemble(scenario, seed)
+        end_s = scheduler.run(time_s)
+    else:
+        scheduler = controller = None
+        rig, end_s = SimulatedRig(scenario, seed, clock_s=lambda: 0.0), 0.0
     frame = rig.camera.snap()
     truth = rig.frame_truth()
     truth.update({"scenario": scenario.name, "scenario_sha256": scenario_sha256(scenario),

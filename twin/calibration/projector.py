@@ -123,7 +123,7 @@ def find_spots(lit: np.ndarray, dark: np.ndarray, min_area_px: float) -> np.ndar
     peak = float(np.percentile(light, 99.99))
     if peak <= 0:
         return np.zeros((0, 2))
-    count, labels, stats, _ = cv2.connectedComponentsWithStats((light > peak / 2).astype(np.uint8))
+    count, _labels, stats, _ = cv2.connectedComponentsWithStats((light > peak / 2).astype(np.uint8))
     centres = []
     for k in range(1, count):
         x, y, w, h, area = stats[k]
