@@ -173,3 +173,25 @@ def test_the_projector_mapping_recovers_an_affine_distorted_projection(rotation,
     truth_px = g.dmd_to_camera_um(probe) / pixel_um + 1023.5
     assert np.abs(mapping.dmd_to_camera_px(probe) - truth_px).max() < 1e-6
     assert np.abs(mapping.camera_px_to_dmd(truth_px) - probe).max() < 0.05  # DMD px
+
+
+def test_truth_perception_refuses_a_camera_turned_against_the_device():
+    from scenarios import ScenarioError
+    from twin.run import assemble
+
+    base = load_scenario("smoke")
+    turned = base.model_copy(update={"optics": base.optics.model_copy(
+        update={"camera_rotation_rad": 0.02})})
+    with pytest.raises(ScenarioError, match="camera_rotation_rad"):
+        assemble(turned, 0)
+
+
+def test_the_truth_calibration_is_the_rig_truth_and_is_recorded(tmp_path):
+    from twin.run import run_scenario
+
+    scenario = load_scenario("paper-on-device").model_copy(update={"calibration": "truth"})
+    record = run_scenario(scenario, 5, tmp_path / "run", time_limit_s=1.0)
+    assert record["calibration"]["source"] == "truth"
+    assert all(abs(v) < 1e-6 for v in record["calibration"]["errors"].values())
+    truth = json.loads((tmp_path / "run" / "rig_truth.json").read_text())
+    assert truth["measured_on"]["seed"] == 5 and not (tmp_path / "run" / "calibration.json").exists()
