@@ -61,7 +61,7 @@ def main() -> None:
         vision.tracker.update(observation.xy_um, observation.theta_rad, observation.apt, 0.0)
         t2 = time.perf_counter()
         window = vision.stitch(observation)
-        vision.stitcher.update_clearance(controller.map.clearance_um, window, 500.0)
+        vision.stitcher.update_clearance(controller.state.map.clearance_um, window, 500.0)
         t3 = time.perf_counter()
         spent["track+place"] += t2 - t1
         spent["stitch+clearance"] += t3 - t2

@@ -125,6 +125,10 @@ def check_field_generator(field: FieldGenerator) -> list[str]:
         field.set_output(on)
         if field.get_output() is not on:
             failures.append(f"field generator: output does not read back {on}")
+    field.set_output(True)
+    field.emergency_off()
+    if field.get_output() is not False:
+        failures.append("field generator: emergency_off leaves the output on")
     if not _expect_value_error(lambda: field.set_frequency_hz(-1.0)):
         failures.append("field generator: a negative frequency is accepted")
     if not _expect_value_error(lambda: field.set_amplitude_vpp(-1.0)):

@@ -12,6 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 
 
+class DeviceError(RuntimeError):
+    """A device failed a call (a backend's error, named for its device)."""
+
+
+class DeviceTimeout(DeviceError):
+    """A device did not answer a call in time."""
+
+
 @dataclass(frozen=True)
 class Frame:
     """One camera image: ``image`` is (height, width) uint16, read out at ``timestamp_s``."""
@@ -100,6 +108,14 @@ class FieldGenerator(ABC):
 
     @abstractmethod
     def get_output(self) -> bool: ...
+
+    def emergency_off(self) -> None:
+        """Output off by the most direct path the device has (the safety interlock's trip).
+
+        The default is ``set_output(False)``; a backend overrides it where a hung command
+        channel can be bypassed (for example a device clear before the off command).
+        """
+        self.set_output(False)
 
     @abstractmethod
     def set_frequency_hz(self, frequency_hz: float) -> None: ...

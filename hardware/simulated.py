@@ -3,12 +3,18 @@
 The rig's true optics and stage errors come from the scenario; the control
 loop sees them only through these devices. ``SimulatedRig.truth`` is for the
 run record (scoring), never for the loop.
+
+The devices share one physical world and may be called from several threads
+(a wall-clock run grabs frames on a worker while kinematics shows patterns):
+every access to the world holds the rig's lock; a frame is rendered outside it
+from a copy of the scene.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import threading
 from collections.abc import Callable
 from dataclasses import asdict
 
@@ -78,10 +84,10 @@ class SimXYStage(XYStage):
                  limits_um: tuple[float, float, float, float], max_speed_um_s: float,
                  max_acceleration_um_s2: float, settle_time_s: float) -> None:
         self._clock_s = clock_s
-        self._from = np.asarray(start_um, float)
-        self._to = np.asarray(start_um, float)
-        self._start_s = 0.0
-        self._end_s = 0.0
+        # (from, to, start s, end s), replaced whole so that a reader on another thread
+        # never sees half a move
+        start = np.asarray(start_um, float)
+        self._move = (start, start, 0.0, 0.0)
         self._limits = limits_um
         self._v = max_speed_um_s
         self._a = max_acceleration_um_s2
@@ -96,25 +102,26 @@ class SimXYStage(XYStage):
 
     def get_position_um(self) -> tuple[float, float]:
         now = self._clock_s()
-        if now >= self._end_s:
-            return float(self._to[0]), float(self._to[1])
-        share = (now - self._start_s) / (self._end_s - self._start_s)
-        x, y = self._from + share * (self._to - self._from)
+        start_xy, end_xy, start_s, end_s = self._move
+        if now >= end_s:
+            return float(end_xy[0]), float(end_xy[1])
+        share = (now - start_s) / (end_s - start_s)
+        x, y = start_xy + share * (end_xy - start_xy)
         return float(x), float(y)
 
     def set_position_um(self, x_um: float, y_um: float) -> float:
         x0, y0, x1, y1 = self._limits
         if not (x0 <= x_um <= x1 and y0 <= y_um <= y1):
             raise ValueError(f"stage target ({x_um:.1f}, {y_um:.1f}) um is outside its limits")
-        self._from = np.asarray(self.get_position_um())
-        self._to = np.array([x_um, y_um], float)
-        self._start_s = self._clock_s()
-        duration = self.move_duration_s(float(np.linalg.norm(self._to - self._from)))
-        self._end_s = self._start_s + duration
+        start_xy = np.asarray(self.get_position_um())
+        end_xy = np.array([x_um, y_um], float)
+        start_s = self._clock_s()
+        duration = self.move_duration_s(float(np.linalg.norm(end_xy - start_xy)))
+        self._move = (start_xy, end_xy, start_s, start_s + duration)
         return duration
 
     def is_busy(self) -> bool:
-        return self._clock_s() < self._end_s
+        return self._clock_s() < self._move[3]
 
     def get_limits_um(self) -> tuple[float, float, float, float]:
         return self._limits
@@ -144,10 +151,12 @@ class SimProjector(Projector):
     calibration) is only seen by the camera, so the field must be off while one is shown.
     """
 
-    def __init__(self, world: World, optics: Optics, clock_s: Callable[[], float]) -> None:
+    def __init__(self, world: World, optics: Optics, clock_s: Callable[[], float],
+                 lock: threading.RLock) -> None:
         self._world = world
         self._optics = optics
         self._clock_s = clock_s
+        self._lock = lock
         self.image: np.ndarray | None = None  # the DMD image shown, if any
         self.image_version = 0
 
@@ -156,13 +165,14 @@ class SimProjector(Projector):
         width, height = self.get_resolution_px()
         if mask.shape != (height, width):
             raise ValueError(f"a DMD image must be {height} x {width} (rows x columns), got {mask.shape}")
-        if self._world.field_on and mask.any():
-            raise ValueError("the simulated rig models DEP for ring patterns only: switch the field "
-                             "off before showing a DMD image")
-        self._world.advance_to(self._clock_s())
-        self._world.show_patterns(np.zeros((0, 2)), np.zeros(0), 0.0)
-        self.image = mask.astype(bool) if mask.any() else None
-        self.image_version += 1
+        with self._lock:
+            if self._world.field_on and mask.any():
+                raise ValueError("the simulated rig models DEP for ring patterns only: switch the "
+                                 "field off before showing a DMD image")
+            self._world.advance_to(self._clock_s())
+            self._world.show_patterns(np.zeros((0, 2)), np.zeros(0), 0.0)
+            self.image = mask.astype(bool) if mask.any() else None
+            self.image_version += 1
 
     def get_resolution_px(self) -> tuple[int, int]:
         return self._optics.projector.resolution_px
@@ -175,15 +185,16 @@ class SimProjector(Projector):
                              f"{theta_rad.shape}")
         if not radius_px >= 0:
             raise ValueError(f"pattern radius must not be negative (got {radius_px} px)")
-        self._world.advance_to(self._clock_s())
-        if self.image is not None:
-            self.image = None
-            self.image_version += 1
         o = self._optics
-        xy = o.projector.dmd_to_device_um(uv_px, o.axis_um(), o.camera.rotation_rad)
         theta = np.asarray(theta_rad, float).reshape(-1) + o.projector.rotation_rad + o.camera.rotation_rad
-        self._world.show_patterns(xy, theta, radius_px * float(o.projector.um_per_px.mean())
-                                  * o.projector.mean_scale)
+        radius_um = radius_px * float(o.projector.um_per_px.mean()) * o.projector.mean_scale
+        with self._lock:
+            self._world.advance_to(self._clock_s())
+            if self.image is not None:
+                self.image = None
+                self.image_version += 1
+            xy = o.projector.dmd_to_device_um(uv_px, o.axis_um(), o.camera.rotation_rad)
+            self._world.show_patterns(xy, theta, radius_um)
 
 
 class SimCalibrationFilter(CalibrationFilter):
@@ -198,18 +209,25 @@ class SimCalibrationFilter(CalibrationFilter):
 
 
 class SimFieldGenerator(FieldGenerator):
-    def __init__(self, world: World, clock_s: Callable[[], float]) -> None:
+    def __init__(self, world: World, clock_s: Callable[[], float], lock: threading.RLock) -> None:
         self._world = world
         self._clock_s = clock_s
+        self._lock = lock
         self._frequency_hz = 30e3  # II-B: 30 kHz, 30 Vpp
         self._amplitude_vpp = 30.0
 
     def set_output(self, on: bool) -> None:
-        self._world.advance_to(self._clock_s())
-        self._world.set_field(on)
+        with self._lock:
+            self._world.advance_to(self._clock_s())
+            self._world.set_field(on)
 
     def get_output(self) -> bool:
         return self._world.field_on
+
+    def emergency_off(self) -> None:
+        # The twin's direct path: the world's field goes off now, without integrating the
+        # physics up to now first (that can wait for the next access).
+        self._world.set_field(False)
 
     def set_frequency_hz(self, frequency_hz: float) -> None:
         if frequency_hz <= 0:
@@ -219,10 +237,11 @@ class SimFieldGenerator(FieldGenerator):
     def set_amplitude_vpp(self, amplitude_vpp: float) -> None:
         if amplitude_vpp < 0:
             raise ValueError("amplitude must not be negative")
-        self._world.advance_to(self._clock_s())
-        self._amplitude_vpp = amplitude_vpp
-        if isinstance(self._world, DepWorld):
-            self._world.amplitude_vpp = amplitude_vpp
+        with self._lock:
+            self._world.advance_to(self._clock_s())
+            self._amplitude_vpp = amplitude_vpp
+            if isinstance(self._world, DepWorld):
+                self._world.amplitude_vpp = amplitude_vpp
 
 
 class SimCamera(Camera):
@@ -237,7 +256,9 @@ class SimCamera(Camera):
     def __init__(self, world: World, optics: Optics, clock_s: Callable[[], float],
                  renderer_factory: Callable[[], BrightfieldRenderer], bit_depth: int,
                  exposure_ms: float, oem_damage: np.ndarray, projector: SimProjector,
-                 light_filter: SimCalibrationFilter, psf_sigma_px: float) -> None:
+                 light_filter: SimCalibrationFilter, psf_sigma_px: float,
+                 lock: threading.RLock) -> None:
+        self._lock = lock
         self.oem_damage = oem_damage
         self._world = world
         self._optics = optics
@@ -256,12 +277,13 @@ class SimCamera(Camera):
         self._light_cache: tuple[int, np.ndarray] | None = None
 
     def scene(self) -> Scene:
+        """A copy of what the camera would see now (the world may move on meanwhile)."""
         w = self._world
         if isinstance(w, DepWorld):
-            return Scene(w.oem_xy_um, w.oem_theta_rad, w.free_xy_um, w.free_theta_rad,
+            return Scene(w.oem_xy_um.copy(), w.oem_theta_rad.copy(), w.free_xy_um, w.free_theta_rad,
                          w.free.radius_um, w.free.is_cell, self.oem_damage)
         empty = np.zeros(0)
-        return Scene(w.oem_xy_um, w.oem_theta_rad, np.zeros((0, 2)), empty, empty,
+        return Scene(w.oem_xy_um.copy(), w.oem_theta_rad.copy(), np.zeros((0, 2)), empty, empty,
                      np.zeros(0, bool), self.oem_damage)
 
     def _target_levels(self, renderer: BrightfieldRenderer, axis_um: np.ndarray) -> np.ndarray:
@@ -291,14 +313,16 @@ class SimCamera(Camera):
         return self._light_cache[1]
 
     def snap(self) -> Frame:
-        now = self._clock_s()
-        self._world.advance_to(now)
+        with self._lock:
+            now = self._clock_s()
+            self._world.advance_to(now)
+            axis = self._optics.axis_um()
+            scene = self.scene() if self.target is None else None
         if self._renderer is None:
             self._renderer = self._factory()
-        axis = self._optics.axis_um()
         gain = self._exposure_ms / self._nominal_exposure_ms
-        if self.target is None:
-            levels = self._renderer.render_levels(axis, self.scene())
+        if scene is not None:
+            levels = self._renderer.render_levels(axis, scene)
         else:
             levels = self._target_levels(self._renderer, axis)
         light = self._light_levels()
@@ -325,20 +349,23 @@ class TruthSensor(PoseSensor):
     """Ground-truth poses; with ``camera_limited`` only of OEMs whose centre the camera sees."""
 
     def __init__(self, world: World, optics: Optics, clock_s: Callable[[], float],
-                 camera_limited: bool) -> None:
+                 camera_limited: bool, lock: threading.RLock) -> None:
         self._world = world
         self._optics = optics
         self._clock_s = clock_s
         self._camera_limited = camera_limited
+        self._lock = lock
 
     def oem_poses_um(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        self._world.advance_to(self._clock_s())
-        xy = self._world.oem_xy_um.copy()
+        with self._lock:
+            self._world.advance_to(self._clock_s())
+            xy = self._world.oem_xy_um.copy()
+            theta = self._world.oem_theta_rad.copy()
+            axis = self._optics.axis_um()
         seen = np.ones(len(xy), bool)
         if self._camera_limited:
-            o = self._optics
-            seen = o.camera.sees(xy, o.axis_um())
-        return xy, self._world.oem_theta_rad.copy(), seen
+            seen = self._optics.camera.sees(xy, axis)
+        return xy, theta, seen
 
     def device_obstacles(self) -> tuple[np.ndarray, float]:
         return self._world.device.obstacles, self._world.device.resolution_um
@@ -429,11 +456,12 @@ class SimulatedRig:
                                 st.max_speed_mm_s * 1000, st.max_acceleration_mm_s2 * 1000,
                                 st.settle_time_s)
         self.optics = Optics(self.stage, camera, projector, rig.stage_scale, rig.stage_rotation_rad)
-        self.projector = SimProjector(self.world, self.optics, clock_s)
-        self.field = SimFieldGenerator(self.world, clock_s)
+        self.lock = threading.RLock()  # every access to the world holds it
+        self.projector = SimProjector(self.world, self.optics, clock_s, self.lock)
+        self.field = SimFieldGenerator(self.world, clock_s, self.lock)
         self.calibration_filter = SimCalibrationFilter()
         self.pose_sensor = TruthSensor(self.world, self.optics, clock_s,
-                                       camera_limited=scenario.physics == "dep")
+                                       camera_limited=scenario.physics == "dep", lock=self.lock)
         self.oem_geometry = CogwheelGeometry.from_config(oem)
 
         def renderer() -> BrightfieldRenderer:
@@ -451,7 +479,7 @@ class SimulatedRig:
             np.where(damaged, damage_rng.uniform(0.12, 0.2, oem.count) * oem.outer_diameter_um, 0.0)])
         self.camera = SimCamera(self.world, self.optics, clock_s, renderer, optics.bit_depth,
                                 optics.exposure_ms, self.oem_damage, self.projector,
-                                self.calibration_filter, optics.psf_sigma_px)
+                                self.calibration_filter, optics.psf_sigma_px, self.lock)
         self._clock_s = clock_s
 
     def _dep_world(self, scenario: Scenario, seed: int, oem_xy: np.ndarray, theta: np.ndarray,
@@ -476,7 +504,8 @@ class SimulatedRig:
 
     def oem_truth(self, oem: int) -> dict[str, object]:
         """Where one OEM truly is now: device um and whether camera and projector field hold it."""
-        self.world.advance_to(self._clock_s())
+        with self.lock:
+            self.world.advance_to(self._clock_s())
         o = self.optics
         xy = self.world.oem_xy_um[oem]
         axis = o.axis_um()
@@ -491,7 +520,8 @@ class SimulatedRig:
     def oems_in_view(self, margin_px: float) -> dict[str, np.ndarray]:
         """Truth of the OEMs whose centre the camera sees ``margin_px`` inside its frame:
         ids, pixel centres (distorted), device positions (um), image directions (rad)."""
-        self.world.advance_to(self._clock_s())
+        with self.lock:
+            self.world.advance_to(self._clock_s())
         o = self.optics
         cam, axis = o.camera, o.axis_um()
         xy, theta = self.world.oem_xy_um, self.world.oem_theta_rad

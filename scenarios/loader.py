@@ -11,7 +11,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from scenarios.schema import Scenario
+from scenarios.schema import RealtimeConfig, Scenario
 
 BUILTIN_DIR = Path(__file__).resolve().parent
 
@@ -95,6 +95,19 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 
 
 def scenario_sha256(scenario: Scenario) -> str:
-    """Hash of the validated scenario's canonical JSON (defaults included)."""
-    canonical = json.dumps(scenario.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+    """Hash of the validated scenario's canonical JSON (defaults included).
+
+    Sections that later versions added (``realtime``, ``faults``) enter it only when they
+    differ from their defaults, so that a scenario's hash, and its records, stay the same
+    across the versions that run it the same way.
+    """
+    data = scenario.model_dump(mode="json")
+    for name in _ADDED_SECTIONS:
+        if data[name] == _DEFAULTS[name]:
+            del data[name]
+    canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+_ADDED_SECTIONS = ("realtime", "faults")
+_DEFAULTS = {"realtime": RealtimeConfig().model_dump(mode="json"), "faults": []}

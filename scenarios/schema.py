@@ -323,6 +323,62 @@ class CalibrationTargetConfig(_Model):
         return self
 
 
+class RealtimeConfig(_Model):
+    """Wall-clock operation (``--realtime``): the workers and the safety interlock's bounds.
+
+    Every bound that is crossed is a fault: the interlock switches the field off and latches,
+    and the run ends with an ``aborted`` record (see ``twin/interlock.py``).
+    """
+
+    max_lag_periods: PositiveFloat = Field(
+        5.0, description="kinematics running later than this many of its periods is a fault")
+    device_timeout_s: PositiveFloat = Field(
+        0.5, description="a call to the stage, projector or field generator longer than this is a fault")
+    camera_timeout_s: PositiveFloat = Field(1.0, description="a camera frame taking longer is a fault")
+    frame_gap_periods: PositiveFloat = Field(
+        3.0, description="with vision, no new frame for this many perception periods is a fault")
+    module_timeout_s: PositiveFloat = Field(
+        10.0, description="a module computing on a worker for longer than this has stalled: a fault")
+    stage_settle_timeout_s: PositiveFloat = Field(
+        5.0, description="a stage still busy this long after its expected move duration is a fault "
+        "(in simulated time too)")
+    field_check_hz: PositiveFloat = Field(
+        2.0, description="how often the field generator's output is read back and compared")
+    watchdog_hz: PositiveFloat = Field(200.0, description="how often the watchdog checks the bounds")
+    workers: Annotated[int, Field(ge=1)] = Field(
+        3, description="threads on which heavy modules (perception, path-finding, stage planning) compute")
+    switch_interval_s: PositiveFloat = Field(
+        0.0005, description="Python's thread switch interval while a realtime run lasts (sys.setswitchinterval)")
+
+
+FAULT_KINDS = ("camera_stops", "camera_late", "stage_raises", "stage_never_settles",
+               "field_generator_silent", "module_raises", "module_stalls")
+FAULT_MODULES = ("perception", "task", "pathfinding", "kinematics", "stage_planning")
+
+
+class FaultConfig(_Model):
+    """One injected fault of the twin (``[[faults]]``): from ``at_s`` on (loop time: simulated
+    seconds, or wall seconds since the run started with ``--realtime``) a device misbehaves
+    or a module fails. How the interlock answers each is in ``twin/interlock.py``."""
+
+    kind: Literal["camera_stops", "camera_late", "stage_raises", "stage_never_settles",
+                  "field_generator_silent", "module_raises", "module_stalls"]
+    at_s: NonNegativeFloat
+    module: Literal["perception", "task", "pathfinding", "kinematics", "stage_planning"] | None = Field(
+        None, description="the module of module_raises and module_stalls")
+    delay_s: PositiveFloat = Field(
+        2.0, description="camera_late: how late each frame is; module_stalls: how long the module "
+        "hangs; field_generator_silent: how long a call waits before it gives up")
+
+    @model_validator(mode="after")
+    def _module_named(self) -> FaultConfig:
+        if self.kind.startswith("module_") and self.module is None:
+            raise ValueError(f"a {self.kind} fault names its module")
+        if not self.kind.startswith("module_") and self.module is not None:
+            raise ValueError(f"a {self.kind} fault is a device's, not a module's: remove module")
+        return self
+
+
 class EngineConfig(_Model):
     tick_hz: PositiveFloat = Field(1000.0, description="every module period is a whole number of ticks")
     record_hz: PositiveFloat = 1.0
@@ -361,6 +417,8 @@ class Scenario(_Model):
     vision: VisionConfig = VisionConfig()
     calibration_target: CalibrationTargetConfig = CalibrationTargetConfig()
     engine: EngineConfig = EngineConfig()
+    realtime: RealtimeConfig = RealtimeConfig()
+    faults: list[FaultConfig] = []
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:

@@ -16,18 +16,18 @@ def test_vision_runs_without_the_ground_truth_sensor():
     assert controller.devices.pose_sensor is None and controller.devices.camera is rig.camera
     scheduler.run(5.0)
     # The survey stitched M from frames: it holds the device's edge band, as the truth does.
-    m = controller.map.obstacles
+    m = controller.state.map.obstacles
     edge = rig.device.obstacles.copy()
     edge[30:-30, 30:-30] = False  # the outer band only
     rows, cols = np.nonzero(edge)
     device_um = (np.column_stack([cols, rows]) + 0.5) * rig.device.resolution_um
     # the map has the camera's axes, the same as the device's here (no camera rotation)
-    index = np.floor(device_um / controller.map.resolution_um).astype(int)
+    index = np.floor(device_um / controller.state.map.resolution_um).astype(int)
     inside = (index[:, 0] < m.shape[1]) & (index[:, 1] < m.shape[0])
     assert inside.mean() > 0.95
     found_edge = m[index[inside, 1], index[inside, 0]].mean()
     assert found_edge > 0.2  # the Laplacian marks the band's borders
-    assert len(controller.oem_xy) == scenario.oems.count
+    assert len(controller.state.oem_xy) == scenario.oems.count
     del scheduler, rig, controller
     gc.collect()
 

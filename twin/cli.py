@@ -9,7 +9,8 @@
     oemtwin detect IMAGE --scenario SCENARIO [--calibration FILE]
 
 SCENARIO is a TOML file or the name of a built-in scenario (``paper-simulation``,
-``paper-on-device``, ``smoke``). Bad input exits with status 2 and one line on stderr.
+``paper-on-device``, ``smoke``). Bad input exits with status 2 and one line on stderr;
+a run that the safety interlock ended exits 3 (a fault), 130 (SIGINT) or 143 (SIGTERM).
 """
 
 from __future__ import annotations
@@ -128,9 +129,18 @@ def _main(argv: list[str] | None) -> int:
                               progress=not args.quiet, time_limit_s=args.time_limit_s)
         timing = record.pop("_timing")
         print(json.dumps(record["metrics"], indent=2, sort_keys=True))
-        if not args.quiet:
+        if args.realtime:
+            print(f"oemtwin: {realtime_summary(timing)}", file=sys.stderr)
+        elif not args.quiet:
             print(f"oemtwin: {timing['sim_time_s']:.1f} simulated s in {timing['run_wall_s']:.1f} "
                   f"wall s ({timing['sim_s_per_wall_s']}x real time)", file=sys.stderr)
+        aborted = record.get("aborted")
+        if aborted is not None:
+            from twin.interlock import exit_status
+
+            print(f"oemtwin: run aborted at {aborted['at_s']:.3f} s: {aborted['cause']} "
+                  f"({aborted['detail']}); the field is off; record in {out}", file=sys.stderr)
+            return exit_status(aborted["cause"])
         return 0
     if args.command in ("snap", "dataset"):
         if args.time < 0:
@@ -170,6 +180,17 @@ def _main(argv: list[str] | None) -> int:
         print(table, end="")
         return 0
     return EXIT_BAD_INPUT
+
+
+def realtime_summary(timing: dict) -> str:
+    """One line: each module's achieved rate and p99 lag, and missed starts."""
+    parts = []
+    for name, t in sorted(timing["modules"].items()):
+        if t["calls"]:
+            missed = f", {t['missed_starts']} missed" if t["missed_starts"] else ""
+            parts.append(f"{name} {t['achieved_rate_hz']:.1f} Hz (p99 lag "
+                         f"{t['p99_lag_s'] * 1e3:.2f} ms{missed})")
+    return f"{timing['run_wall_s']:.1f} wall s: " + "; ".join(parts)
 
 
 def _with_calibration(scenario: Scenario, value: str) -> Scenario:

@@ -7,19 +7,36 @@ Simulated time uses :class:`simpy.Environment`; wall-clock time uses
 processes, the same order. Modules due at the same tick run in the order
 they were added (their simpy event priority), never in an order that depends
 on scheduling history.
+
+In wall-clock time a module that can compute off the control thread (an
+:class:`OffloadableModule`) reads its snapshot on the control thread, computes
+on a worker thread and has its update applied on the control thread once it
+is ready; every other module, kinematics first, runs on the control thread and
+never waits for a worker. A module still computing at its next due tick misses
+that start (counted, never queued). In simulated time the same module computes
+inline and its update applies after its configured latency: the simulated
+clock's model of the worker.
 """
 
 from __future__ import annotations
 
 import time
+from array import array
 from collections.abc import Callable, Generator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
 import simpy
 import simpy.rt
 from simpy.core import StopSimulation
 from simpy.events import Event
+
+from hardware.interfaces import DeviceError
+from twin.interlock import Fault
+
+Update = Callable[[], None]
 
 
 class Module(Protocol):
@@ -33,7 +50,31 @@ class Module(Protocol):
 
     name: str
 
-    def step(self, now_s: float) -> Callable[[], None] | None: ...
+    def step(self, now_s: float) -> Update | None: ...
+
+
+@runtime_checkable
+class OffloadableModule(Protocol):
+    """A module whose work can run on a worker thread in wall-clock time.
+
+    ``read(now_s)`` runs on the control thread and copies what the module reads
+    (its snapshot); ``compute(snapshot)`` may run on any thread and touches only
+    the snapshot and the module's own state; the update it returns runs on the
+    control thread and checks what changed since the snapshot (it drops what
+    has become stale). ``step(now_s)`` is ``compute(read(now_s))``.
+    """
+
+    name: str
+
+    def step(self, now_s: float) -> Update | None: ...
+
+    def read(self, now_s: float) -> Any: ...
+
+    def compute(self, snapshot: Any) -> Update | None: ...
+
+
+class RunStopped(Exception):
+    """Raised inside the run to end it: the watchdog or a signal asked it to stop."""
 
 
 class _AtTick(Event):
@@ -46,36 +87,91 @@ class _AtTick(Event):
         env.schedule(self, priority, delay)
 
 
+def _percentile(samples: array, q: float) -> float:
+    return float(np.percentile(np.frombuffer(samples, float), q)) if len(samples) else 0.0
+
+
 @dataclass
 class ModuleTiming:
-    """Wall-clock figures of one module (for timing.json; never for results)."""
+    """Wall-clock figures of one module (for timing.json; never for results).
+
+    Lag: how late a start was against its due time on the wall clock (zero in
+    simulated time). Compute: the wall time of one step (on a worker, for an
+    offloaded module).
+    """
 
     calls: int = 0
     wall_s: float = 0.0
-    lag_s_sum: float = 0.0
-    lag_s_max: float = 0.0
+    missed_starts: int = 0
+    stale_updates: int = 0
+    lags_s: array = field(default_factory=lambda: array("d"))
+    computes_s: array = field(default_factory=lambda: array("d"))
+
+    def record(self, lag_s: float | None, compute_s: float) -> None:
+        """One start; ``lag_s`` None in simulated time (where starts are never late)."""
+        self.calls += 1
+        self.wall_s += compute_s
+        if lag_s is not None:
+            self.lags_s.append(lag_s)
+        self.computes_s.append(compute_s)
 
     def as_dict(self, wall_elapsed_s: float) -> dict[str, float]:
+        """``wall_elapsed_s``: the wall time in which the module was due to run (a module
+        that pauses during stage moves is not due meanwhile)."""
+        lags = np.frombuffer(self.lags_s, float)
         return {
             "calls": self.calls,
             "wall_s": round(self.wall_s, 6),
             "achieved_rate_hz": round(self.calls / wall_elapsed_s, 4) if wall_elapsed_s > 0 else 0.0,
-            "mean_lag_s": round(self.lag_s_sum / self.calls, 6) if self.calls else 0.0,
-            "max_lag_s": round(self.lag_s_max, 6),
+            "mean_lag_s": round(float(lags.mean()), 6) if len(lags) else 0.0,
+            "p50_lag_s": round(_percentile(self.lags_s, 50), 6),
+            "p99_lag_s": round(_percentile(self.lags_s, 99), 6),
+            "max_lag_s": round(float(lags.max()), 6) if len(lags) else 0.0,
+            "p99_compute_s": round(_percentile(self.computes_s, 99), 6),
+            "max_compute_s": round(float(np.max(np.frombuffer(self.computes_s, float))), 6)
+            if len(self.computes_s) else 0.0,
+            "missed_starts": self.missed_starts,
+            "stale_updates": self.stale_updates,
         }
 
 
 @dataclass
+class Deadline:
+    """Work in progress that must end by ``due_wall_s`` (monotonic s): the watchdog's to check."""
+
+    what: str
+    cause: str
+    started_wall_s: float
+    due_wall_s: float
+
+
+@dataclass
 class Scheduler:
-    """Runs modules at their rates on one clock; pauses them while the stage moves."""
+    """Runs modules at their rates on one clock; pauses them while the stage moves.
+
+    ``realtime``: the clock is the wall clock, offloadable modules compute on
+    ``workers`` threads, and :meth:`clock_s` (what the devices see as now) reads
+    the wall clock since the run started.
+    """
 
     tick_hz: float
     realtime: bool = False
+    workers: int = 3
+    module_timeout_s: float = 10.0
+    max_lag_s: dict[str, float] = field(default_factory=dict)  # wall-clock runs: a fault beyond
     env: simpy.Environment = field(init=False)
-    paused: bool = False
+    resumed_wall_s: float | None = None  # wall clock: when the modules last started running
+    paused_wall_s: float = 0.0  # wall seconds of the run spent paused
+    _paused: bool = False
+    _paused_since_wall_s: float = 0.0
     timings: dict[str, ModuleTiming] = field(default_factory=dict)
+    unpaused_modules: set[str] = field(default_factory=set)  # they run during stage moves
+    deadlines: dict[int, Deadline] = field(default_factory=dict)
     _count: int = 0
-    _wall_start: float = 0.0
+    _started: bool = False
+    _stop_request: tuple[str, str] | None = None
+    _pool: ThreadPoolExecutor | None = None
+    _kinematics_beat_wall_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.realtime:
@@ -84,20 +180,55 @@ class Scheduler:
             self.env = simpy.Environment()
         self.finished = self.env.event()
 
+    @property
+    def paused(self) -> bool:
+        """Whether the modules are paused (a stage move, the initial survey)."""
+        return self._paused
+
+    @paused.setter
+    def paused(self, value: bool) -> None:
+        now = time.monotonic()
+        if self._paused and not value:
+            self.resumed_wall_s = now
+            if self._started:
+                self.paused_wall_s += now - self._paused_since_wall_s
+        elif value and not self._paused:
+            self._paused_since_wall_s = now
+        self._paused = value
+
+    # ------------------------------------------------------------------ clocks
     def now_s(self) -> float:
+        """The loop's time: simulated seconds, or the due time of the running event."""
         return float(self.env.now) / self.tick_hz
+
+    def wall_s(self) -> float:
+        """Monotonic wall seconds (the clock of the realtime environment)."""
+        return time.monotonic()
+
+    def clock_s(self) -> float:
+        """What the devices take for now: the loop's time in simulated runs; in wall-clock
+        runs, the wall seconds since the run started (0 before), so that the twin advances
+        with the wall clock, as a real rig does."""
+        if not self.realtime:
+            return self.now_s()
+        if not self._started:
+            return 0.0
+        assert isinstance(self.env, simpy.rt.RealtimeEnvironment)
+        return max(0.0, time.monotonic() - self.env.real_start)
 
     def ticks(self, seconds: float) -> int:
         return int(round(seconds * self.tick_hz))
 
-    def _lag_s(self) -> float:
+    def _lag_s(self) -> float | None:
         if not self.realtime:
-            return 0.0
-        return max(0.0, time.perf_counter() - self._wall_start - self.now_s())
+            return None
+        assert isinstance(self.env, simpy.rt.RealtimeEnvironment)
+        return max(0.0, time.monotonic() - self.env.real_start - self.now_s())
 
     def wait(self, seconds: float, priority: int = 1) -> Event:
         return _AtTick(self.env, max(1, self.ticks(seconds)), priority)
 
+    # ------------------------------------------------------------------ modules
     def add(self, module: Module, rate_hz: float, latency_s: float = 0.0,
             runs_during_stage_motion: bool = False) -> None:
         """Run ``module.step`` every 1/rate_hz s, on whole ticks, from tick 0."""
@@ -106,48 +237,179 @@ class Scheduler:
         priority = 1 + self._count
         self._count += 1
         timing = self.timings.setdefault(module.name, ModuleTiming())
+        if runs_during_stage_motion:
+            self.unpaused_modules.add(module.name)
+        offload = self.realtime and isinstance(module, OffloadableModule)
+        beats = self.realtime and module.name == "kinematics"
+        lag_bound_s = self.max_lag_s.get(module.name)
 
         def process() -> Generator[Event, Any, None]:
             k = 0
             while True:
                 if runs_during_stage_motion or not self.paused:
                     lag = self._lag_s()
-                    started = time.perf_counter()
-                    update = module.step(self.now_s())
-                    timing.wall_s += time.perf_counter() - started
-                    timing.calls += 1
-                    timing.lag_s_sum += lag
-                    timing.lag_s_max = max(timing.lag_s_max, lag)
-                    if update is not None:
-                        if latency:
-                            yield _AtTick(self.env, latency, priority)
-                        update()
+                    if lag is not None and lag_bound_s is not None and lag > lag_bound_s:
+                        raise Fault(f"{module.name}_lag", f"{module.name} started {lag:.4f} s late "
+                                    f"(bound {lag_bound_s:.4f} s)")
+                    with _faults_named(module.name):
+                        if offload:
+                            update, compute_s = yield from self._on_worker(
+                                module.name, priority, module.compute, module.read(self.now_s()))
+                        else:
+                            started = time.perf_counter()
+                            update = module.step(self.now_s())
+                            compute_s = time.perf_counter() - started
+                        timing.record(lag, compute_s)
+                        if beats:
+                            self._kinematics_beat_wall_s = time.monotonic()
+                        if update is not None:
+                            if latency:
+                                yield _AtTick(self.env, latency, priority)
+                            update()
                 k += 1
                 delay = k * period - int(self.env.now)
-                if delay < 1:  # a latency longer than the period: skip to the next due tick
-                    k = int(self.env.now) // period + 1
+                if delay < 1:  # still computing at the due tick: skip to the next one
+                    due = int(self.env.now) // period + 1
+                    timing.missed_starts += due - k
+                    k = due
                     delay = k * period - int(self.env.now)
                 yield _AtTick(self.env, delay, priority)
 
         self.env.process(process())
 
+    def _on_worker(self, name: str, priority: int, work: Callable[[Any], Any], argument: Any
+                   ) -> Generator[Event, Any, tuple[Any, float]]:
+        """Run ``work(argument)`` on a worker; poll each tick until it is done. Returns its
+        result and its compute time (s); re-raises what it raised."""
+        assert self._pool is not None, "workers exist only while a realtime run lasts"
+
+        def timed() -> tuple[Any, float]:
+            started = time.perf_counter()
+            try:
+                result = work(argument)
+            except Exception as error:
+                error.oemtwin_wall_s = time.monotonic()  # type: ignore[attr-defined]
+                raise
+            return result, time.perf_counter() - started
+
+        now = time.monotonic()
+        key = id(timed)
+        self.deadlines[key] = Deadline(name, "module_stalled", now, now + self.module_timeout_s)
+        future: Future = self._pool.submit(timed)
+        try:
+            while not future.done():
+                yield _AtTick(self.env, 1, priority)
+        finally:
+            del self.deadlines[key]
+        return future.result()
+
+    def compute(self, name: str, work: Callable[[], Any]) -> Generator[Event, Any, Any]:
+        """For a module written as a process: ``work()`` inline in simulated time, on a worker
+        in wall-clock time (the process yields meanwhile). Returns its result."""
+        timing = self.timings.setdefault(name, ModuleTiming())
+        lag = self._lag_s()
+        if self.realtime:
+            result, compute_s = yield from self._on_worker(name, 0, lambda _none: work(), None)
+        else:
+            started = time.perf_counter()
+            result = work()
+            compute_s = time.perf_counter() - started
+        timing.record(lag, compute_s)
+        return result
+
     def add_process(self, name: str, body: Callable[[], Generator[Event, Any, None]]) -> None:
         """A module written as its own simpy process (for example, stage motion)."""
         self.timings.setdefault(name, ModuleTiming())
-        self.env.process(body())
 
+        def guarded() -> Generator[Event, Any, None]:
+            with _faults_named(name):
+                yield from body()
+
+        self.env.process(guarded())
+
+    # ------------------------------------------------------------------ watchdog's view
+    def kinematics_heartbeat_wall_s(self) -> float | None:
+        """Monotonic wall time of the last kinematics step, or None before the first."""
+        return self._kinematics_beat_wall_s
+
+    def request_stop(self, cause: str, detail: str) -> None:
+        """Ask the run to end at its next tick (any thread; the first request wins)."""
+        if self._stop_request is None:
+            self._stop_request = (cause, detail)
+
+    @property
+    def stop_request(self) -> tuple[str, str] | None:
+        return self._stop_request
+
+    def _guard(self) -> Generator[Event, Any, None]:
+        """Wall-clock runs: end the run at the first tick after a stop request."""
+        while True:
+            if self._stop_request is not None:
+                raise RunStopped(*self._stop_request)
+            yield _AtTick(self.env, 1, 0)
+
+    # ------------------------------------------------------------------ running
     def finish(self) -> None:
         if not self.finished.triggered:
             self.finished.succeed()
 
     def run(self, limit_s: float) -> float:
-        """Run until :meth:`finish` or ``limit_s``; returns the simulated end time (s)."""
+        """Run until :meth:`finish` or ``limit_s``; returns the loop's end time (s).
+
+        What a module raises ends the run and propagates to the caller, as does
+        :class:`RunStopped` after :meth:`request_stop`.
+        """
         # The limit fires before any module due at that tick (priority 0): a run of T s
         # runs every module on [0, T).
         limit = _AtTick(self.env, self.ticks(limit_s), 0)
         self.finished.callbacks.append(StopSimulation.callback)
-        self._wall_start = time.perf_counter()
         if self.realtime:
+            self.env.process(self._guard())
+            self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="oemtwin-module")
+            assert isinstance(self.env, simpy.rt.RealtimeEnvironment)
             self.env.sync()
-        self.env.run(until=limit)
+        self._started = True
+        self.resumed_wall_s = self._paused_since_wall_s = time.monotonic()
+        try:
+            self.env.run(until=limit)
+        finally:
+            if self._pool is not None:
+                # A worker stuck in a device call is not waited for: the run has ended.
+                self._pool.shutdown(wait=False, cancel_futures=True)
         return self.now_s()
+
+    def timing_report(self, run_wall_s: float) -> dict[str, dict[str, float]]:
+        """Each module's figures; rates over the wall time in which it was due to run."""
+        if self._paused:  # the run ended paused
+            self.paused = False
+        running_wall_s = max(run_wall_s - self.paused_wall_s, 0.0)
+        return {name: t.as_dict(run_wall_s if name in self.unpaused_modules or name == "stage_planning"
+                                else running_wall_s)
+                for name, t in sorted(self.timings.items())}
+
+    def elapsed_wall_s(self) -> float:
+        """Wall seconds since the run started (realtime runs)."""
+        if not (self.realtime and self._started):
+            return 0.0
+        assert isinstance(self.env, simpy.rt.RealtimeEnvironment)
+        return time.monotonic() - self.env.real_start
+
+
+class _faults_named:  # noqa: N801 - used as a context manager
+    """Turns what a module raises into a :class:`Fault` that names the module: a device's
+    error is ``device_error``, anything else ``module_exception``."""
+
+    def __init__(self, module: str) -> None:
+        self.module = module
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None,
+                 _traceback: Any) -> bool:
+        if error is None or isinstance(error, (Fault, RunStopped, GeneratorExit)) or not isinstance(
+                error, Exception):
+            return False
+        cause = "device_error" if isinstance(error, DeviceError) else "module_exception"
+        raise Fault(cause, f"{self.module}: {type(error).__name__}: {error}",
+                    getattr(error, "oemtwin_wall_s", None)) from error

@@ -5,7 +5,9 @@ from __future__ import annotations
 import gc
 import json
 import platform
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from importlib import metadata
@@ -15,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from analysis.metrics import table_one_metrics
+from hardware.faults import FaultClock, FaultyCamera, FaultyFieldGenerator, FaultyStage, module_fault
 from hardware.simulated import SimulatedRig
 from scenarios import Scenario, ScenarioError, scenario_sha256
 from scenarios.schema import CALIBRATION_SOURCES
@@ -23,7 +26,8 @@ from twin.calibration.accuracy import calibration_errors
 from twin.calibration.file import CalibrationFileError, read_calibration, to_loop_calibration
 from twin.calibration.simulated import calibrate_simulated, rig_identity
 from twin.control import Controller, Devices
-from twin.engine import Scheduler
+from twin.engine import RunStopped, Scheduler
+from twin.interlock import Fault
 from twin.records import RESULT_SCHEMA, dumps_json, write_record
 
 _VERSIONED = ("oemtwin", "numpy", "scipy", "simpy", "ompl", "ortools", "numba")
@@ -145,8 +149,11 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
     ``calibration_files`` and ``calibration_summary`` hold what
     :func:`loop_calibration` gave.
     """
-    scheduler = Scheduler(tick_hz=scenario.engine.tick_hz, realtime=realtime)
-    rig = SimulatedRig(scenario, seed, clock_s=scheduler.now_s)
+    scheduler = Scheduler(tick_hz=scenario.engine.tick_hz, realtime=realtime,
+                          workers=scenario.realtime.workers,
+                          module_timeout_s=scenario.realtime.module_timeout_s)
+    # The twin keeps the loop's clock: simulated time, or the wall clock in a realtime run.
+    rig = SimulatedRig(scenario, seed, clock_s=scheduler.clock_s)
     vision = scenario.perception == "vision"
     if not vision and rig.parameters.camera_rotation_rad != 0.0:
         raise ScenarioError(f"scenario {scenario.name!r}: truth perception reports OEMs in the "
@@ -159,6 +166,15 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
     devices = Devices(rig.stage, rig.projector, rig.field,
                       pose_sensor=None if vision else rig.pose_sensor,
                       camera=rig.camera if vision else None)
+    checks = None
+    if scenario.faults:  # the twin misbehaves as the scenario says (hardware/faults.py)
+        faults = FaultClock(list(scenario.faults), scheduler.clock_s, realtime,
+                            scenario.realtime.camera_timeout_s)
+        rig.fault_clock = faults  # type: ignore[attr-defined]
+        devices = Devices(FaultyStage(devices.stage, faults), devices.projector,
+                          FaultyFieldGenerator(devices.field, faults), devices.pose_sensor,
+                          None if devices.camera is None else FaultyCamera(devices.camera, faults))
+        checks = module_fault(list(scenario.faults), scheduler.clock_s)
     failure_truth: dict[int, dict[str, Any]] = {}
 
     def score_failure(row: dict[str, Any]) -> None:
@@ -166,7 +182,8 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
             failure_truth[row["oem"]] = rig.oem_truth(row["oem"])
 
     controller = Controller(scenario, seed, devices, scheduler, progress=progress,
-                            event_listeners=[score_failure], calibration=calibration)
+                            event_listeners=[score_failure], calibration=calibration,
+                            module_fault=checks)
     controller.calibration_files = files
     controller.calibration_summary = summary
     if vision:
@@ -182,17 +199,45 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
                  time_limit_s: float | None = None) -> dict[str, Any]:
     """Run the harvesting task; returns the result record and writes the run directory.
 
-    The result is a function of (scenario, seed) only: no wall time enters it.
+    The result is a function of (scenario, seed) only: no wall time enters it. A run that
+    a fault ends (see ``twin/interlock.py``) still writes a complete record, whose
+    ``aborted`` holds {cause, at_s, detail}; the field is off on every way out.
     """
     wall_start = time.perf_counter()
     scheduler, rig, controller, failure_truth = assemble(scenario, seed, realtime, progress)
+    interlock = controller.interlock
     setup_wall_s = time.perf_counter() - wall_start
     limit_s = scenario.time_limit_s if time_limit_s is None else time_limit_s
     run_wall_start = time.perf_counter()
-    end_s = scheduler.run(limit_s)
+    restore = _trip_on_signals(controller, scheduler)
+    switch_interval = sys.getswitchinterval()
+    try:
+        if realtime:
+            sys.setswitchinterval(scenario.realtime.switch_interval_s)
+            if controller.watchdog is not None:
+                controller.watchdog.start()
+        try:
+            end_s = scheduler.run(limit_s)
+        except RunStopped:  # the watchdog or a signal has tripped the interlock already
+            end_s = scheduler.now_s()
+        except Fault as fault:
+            interlock.trip(fault.cause, fault.detail, fault.wall_s)
+            end_s = scheduler.now_s()
+    finally:
+        restore()
+        sys.setswitchinterval(switch_interval)
+        if controller.watchdog is not None:
+            controller.watchdog.stop()
+        interlock.shutdown()
+        release = getattr(rig, "fault_clock", None)
+        if release is not None:
+            release.released.set()  # hung injected calls give up
     run_wall_s = time.perf_counter() - run_wall_start
     controller.finalise(end_s)
     record = _result(scenario, seed, controller, rig, end_s, failure_truth)
+    aborted = interlock.aborted()
+    if aborted is not None:
+        record["aborted"] = aborted
     timing = {
         "schema": "oemtwin.timing/1",
         "realtime": realtime,
@@ -200,13 +245,17 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
         "run_wall_s": round(run_wall_s, 4),
         "sim_time_s": end_s,
         "sim_s_per_wall_s": round(end_s / run_wall_s, 3) if run_wall_s > 0 else None,
-        "modules": {name: t.as_dict(run_wall_s) for name, t in scheduler.timings.items()},
+        "modules": scheduler.timing_report(run_wall_s),
         "python": platform.python_version(),
     }
+    if interlock.trip_record is not None:
+        timing["interlock_trip"] = {"cause": interlock.trip_record.cause,
+                                    "fault_to_off_s": interlock.trip_record.fault_to_off_s}
     if out_dir is not None:
         events = "".join(json.dumps(row, sort_keys=True) + "\n" for row in controller.events.rows)
         trajectory = "t_s,oem,x_um,y_um,theta_rad\n" + "".join(
-            f"{t:.3f},{i},{x:.3f},{y:.3f},{th:.5f}\n" for t, i, x, y, th in controller.trajectory_rows)
+            f"{t:.3f},{i},{x:.3f},{y:.3f},{th:.5f}\n"
+            for t, i, x, y, th in controller.state.trajectory_rows)
         write_record(Path(out_dir), {
             "result.json": dumps_json(record),
             "events.jsonl": events,
@@ -219,6 +268,26 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     gc.collect()
     record["_timing"] = timing
     return record
+
+
+def _trip_on_signals(controller: Controller, scheduler: Scheduler) -> Callable[[], None]:
+    """SIGINT and SIGTERM trip the interlock at once and end the run; returns the undo."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def handler(number: int, _frame: Any) -> None:
+        name = signal.Signals(number).name
+        controller.interlock.trip(f"signal_{name}", f"{name} received")
+        scheduler.request_stop(f"signal_{name}", f"{name} received")
+        raise RunStopped(f"signal_{name}", f"{name} received")
+
+    previous = {number: signal.signal(number, handler) for number in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for number, old in previous.items():
+            signal.signal(number, old)
+
+    return restore
 
 
 def _result(scenario: Scenario, seed: int, controller: Controller, rig: SimulatedRig,
@@ -236,7 +305,7 @@ def _result(scenario: Scenario, seed: int, controller: Controller, rig: Simulate
             "finished_s": None if task.finished_s is None else round(task.finished_s, 6),
             "displacement_um": round(float(truth["oem_travelled_um"][i]), 3),
         })
-    task_time_s = controller.end_s if controller.end_s is not None else end_s
+    task_time_s = controller.state.end_s if controller.state.end_s is not None else end_s
     record: dict[str, Any] = {
         "schema": RESULT_SCHEMA,
         "scenario": scenario.name,
@@ -248,9 +317,10 @@ def _result(scenario: Scenario, seed: int, controller: Controller, rig: Simulate
         "oems": oems,
         "targets": {"count": int(len(controller.targets_xy)),
                     "released": int((controller.target_state == 3).sum())},
-        "pathfinding": {"queries": controller.query_count, "failures": controller.query_failures},
-        "stage_moves": controller.stage_moves,
-        "servo_restarts": controller.servo_restarts,
+        "pathfinding": {"queries": controller.state.query_count,
+                        "failures": controller.state.query_failures},
+        "stage_moves": controller.state.stage_moves,
+        "servo_restarts": controller.state.servo_restarts,
         "physics": scenario.physics,
         "perception": scenario.perception,
         "calibration": controller.calibration_summary,

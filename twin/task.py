@@ -16,7 +16,7 @@ a decrease of the OEM's remaining path length to its destination by at least
   oscillating trajectory.
 * ``unreachable_destination``: stalled for ``stall_timeout_s`` inside the
   operating space otherwise (no path, or avoidance blocking it).
-* ``oem_out_of_fov`` (decided by perception in ``twin/control.py``): unseen for
+* ``oem_out_of_fov`` (decided by perception in ``twin/modules/perception.py``): unseen for
   ``servo.lost_after_s`` while its last observed pose lies inside the camera
   field, one OEM radius from its edges: it drifted out untrapped.
 
@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
+
+from twin.events import EventLog
 
 class Phase(str, Enum):
     TO_TARGET = "to_target"
@@ -124,3 +126,114 @@ def classify_stall(task: OemTask, now_s: float, unstable_travel_um: float) -> st
     if task.travelled_since_progress_um >= unstable_travel_um:
         return "unstable_path_planning"
     return "unreachable_destination"
+
+
+# Target states of :class:`Harvest`.
+TARGET_FREE, TARGET_ASSIGNED, TARGET_COLLECTED, TARGET_RELEASED = 0, 1, 2, 3
+
+
+class Harvest:
+    """The harvesting task's board: every OEM's task, the targets and the parking slots.
+
+    Transitions log their events; positions (um, map) are passed in by the caller, which
+    owns the observations. Failing an OEM also stops its light pattern: that is
+    :meth:`twin.state.LoopState.fail`, built on :meth:`fail` here.
+    """
+
+    def __init__(self, n_oems: int, targets_xy: np.ndarray, dropoff: Box, parking: Box,
+                 slots: np.ndarray, cargo_capacity: int, clearance_radius_um: float,
+                 events: EventLog) -> None:
+        self.tasks = [OemTask() for _ in range(n_oems)]
+        self.targets_xy = targets_xy
+        self.target_state = np.zeros(len(targets_xy), np.int64)
+        self.dropoff = dropoff
+        self.parking = parking
+        self.slots = slots
+        self.slot_taken = np.zeros(len(slots), bool)
+        self.cargo_capacity = cargo_capacity
+        self.clearance_radius_um = clearance_radius_um
+        self.events = events
+
+    def send_to_target(self, oem: int, target: int, now_s: float) -> None:
+        task = self.tasks[oem]
+        task.phase = Phase.TO_TARGET
+        task.target = target
+        self.target_state[target] = TARGET_ASSIGNED
+        task.new_destination(self.targets_xy[target], now_s)
+        self.events.add(now_s, "assigned", oem=oem, target=target)
+
+    def send_to_dropoff(self, oem: int, xy_um: np.ndarray, now_s: float) -> None:
+        task = self.tasks[oem]
+        task.phase = Phase.TO_DROPOFF
+        task.target = -1
+        inner = self.dropoff.shrunk(self.clearance_radius_um)
+        task.new_destination(inner.nearest_point(xy_um), now_s)
+
+    def send_to_parking(self, oem: int, xy_um: np.ndarray, now_s: float) -> None:
+        """The nearest free slot; with none free, the nearest point of the parking area."""
+        task = self.tasks[oem]
+        task.phase = Phase.TO_PARKING
+        task.target = -1
+        free = np.flatnonzero(~self.slot_taken)
+        if len(free) == 0:
+            slot_xy = self.parking.shrunk(self.clearance_radius_um).nearest_point(xy_um)
+        else:
+            slot = int(free[np.argmin(np.linalg.norm(self.slots[free] - xy_um, axis=1))])
+            self.slot_taken[slot] = True
+            task.slot = slot
+            slot_xy = self.slots[slot]
+        task.new_destination(slot_xy, now_s)
+
+    def closest_free_target(self, xy_um: np.ndarray) -> int | None:
+        free = np.flatnonzero(self.target_state == TARGET_FREE)
+        if len(free) == 0:
+            return None
+        gaps = np.linalg.norm(self.targets_xy[free] - xy_um, axis=1)
+        return int(free[np.argmin(gaps)])
+
+    def next_after_cargo_change(self, oem: int, xy_um: np.ndarray, now_s: float) -> None:
+        """After a pick-up or a release: the closest free target while capacity allows, else
+        the drop-off with cargo, else parking (III-F2)."""
+        task = self.tasks[oem]
+        nearest = self.closest_free_target(xy_um)
+        if nearest is not None and len(task.cargo) < self.cargo_capacity:
+            self.send_to_target(oem, nearest, now_s)
+        elif task.cargo:
+            self.send_to_dropoff(oem, xy_um, now_s)
+        else:
+            self.send_to_parking(oem, xy_um, now_s)
+
+    def pick_up(self, oem: int, now_s: float) -> None:
+        task = self.tasks[oem]
+        self.target_state[task.target] = TARGET_COLLECTED
+        task.cargo.append(task.target)
+        task.collected += 1
+        self.events.add(now_s, "pick_up", oem=oem, target=task.target)
+
+    def release(self, oem: int, now_s: float) -> None:
+        task = self.tasks[oem]
+        for target in task.cargo:
+            self.target_state[target] = TARGET_RELEASED
+        task.released += len(task.cargo)
+        self.events.add(now_s, "release", oem=oem, targets=list(task.cargo))
+        task.cargo = []
+
+    def park(self, oem: int, now_s: float) -> None:
+        task = self.tasks[oem]
+        task.phase = Phase.PARKED
+        task.finished_s = now_s
+
+    def fail(self, oem: int, cause: str, now_s: float) -> None:
+        """The task side of a failure: a target it had not collected, and its slot, free up."""
+        task = self.tasks[oem]
+        if task.target >= 0 and self.target_state[task.target] == TARGET_ASSIGNED:
+            self.target_state[task.target] = TARGET_FREE
+        if task.slot >= 0:
+            self.slot_taken[task.slot] = False
+        task.phase = Phase.FAILED
+        task.failure_cause = cause
+        task.finished_s = now_s
+
+    @property
+    def any_active(self) -> bool:
+        return any(task.active for task in self.tasks)

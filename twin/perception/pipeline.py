@@ -52,7 +52,11 @@ class VisionPerception:
         self.clear_radius_um = radius + v.oem_clear_margin_um
 
     def observe(self, odometry_um: np.ndarray) -> Observation:
-        frame = self.camera.snap()
+        """Grab a frame now and process it (:meth:`process`)."""
+        return self.process(self.camera.snap(), odometry_um)
+
+    def process(self, frame: Frame, odometry_um: np.ndarray) -> Observation:
+        """Detect, place on the map and label one frame taken at stage odometry ``odometry_um``."""
         axis = self.calibration.axis_um(odometry_um)
         detections = self.detector.detect(frame.image)
         uv = np.array([[d.x_px, d.y_px] for d in detections]).reshape(-1, 2)

@@ -90,12 +90,13 @@ class MapStitcher:
         return cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * np.float32(
             self.resolution_um)
 
-    def update_clearance(self, clearance_um: np.ndarray, window: tuple[int, int, int, int],
-                         margin_um: float) -> None:
-        """Recompute ``clearance_um`` in place around ``window``: exact up to ``margin_um``."""
+    def clearance_patch(self, clearance_um: np.ndarray, window: tuple[int, int, int, int],
+                        margin_um: float) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
+        """The new values of ``clearance_um`` in ``window`` (exact up to ``margin_um``), or None
+        for an empty window; ``clearance_um`` is only read (its owner writes the patch)."""
         r0, c0, r1, c1 = window
         if r1 <= r0:
-            return
+            return None
         m = int(np.ceil(margin_um / self.resolution_um))
         rows, cols = self.obstacles.shape
         a0, b0, a1, b1 = max(r0 - m, 0), max(c0 - m, 0), min(r1 + m, rows), min(c1 + m, cols)
@@ -106,4 +107,12 @@ class MapStitcher:
         # larger of the old and new value capped at the margin.
         inner = local[r0 - a0:r1 - a0, c0 - b0:c1 - b0]
         old = clearance_um[r0:r1, c0:c1]
-        clearance_um[r0:r1, c0:c1] = np.where(inner < margin_um, inner, np.maximum(old, inner))
+        return window, np.where(inner < margin_um, inner, np.maximum(old, inner))
+
+    def update_clearance(self, clearance_um: np.ndarray, window: tuple[int, int, int, int],
+                         margin_um: float) -> None:
+        """Recompute ``clearance_um`` in place around ``window``: exact up to ``margin_um``."""
+        patch = self.clearance_patch(clearance_um, window, margin_um)
+        if patch is not None:
+            (r0, c0, r1, c1), values = patch
+            clearance_um[r0:r1, c0:c1] = values
