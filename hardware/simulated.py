@@ -312,6 +312,12 @@ class SimCamera(Camera):
                                  np.clip(np.round(lit), 0, 255).astype(np.uint8))
         return self._light_cache[1]
 
+    def warm_up(self) -> None:
+        """Build the renderer now (about 1 s) rather than at the first frame: a wall-clock run
+        cannot wait for it."""
+        if self._renderer is None:
+            self._renderer = self._factory()
+
     def snap(self) -> Frame:
         with self._lock:
             now = self._clock_s()
@@ -501,6 +507,26 @@ class SimulatedRig:
             drift_period_s=dep.drift_period_s, patch_drag_factor=dep.patch_drag_factor)
         return DepWorld(self.device, oem_xy, theta, scenario.oems.outer_diameter_um, params, rng,
                         friction, patches, free)
+
+    def keep_time(self, period_s: float = 0.01) -> Callable[[], None]:
+        """Wall-clock runs: advance the world with the clock on a thread of the rig's own,
+        every ``period_s``, as a real sample moves on its own; returns the stop. (Lazily,
+        a device call after a quiet second would integrate that second in one go.)"""
+        stop = threading.Event()
+
+        def follow() -> None:
+            while not stop.wait(period_s):
+                with self.lock:
+                    self.world.advance_to(self._clock_s())
+
+        thread = threading.Thread(target=follow, name="oemtwin-twin-physics", daemon=True)
+        thread.start()
+
+        def halt() -> None:
+            stop.set()
+            thread.join(timeout=1.0)
+
+        return halt
 
     def oem_truth(self, oem: int) -> dict[str, object]:
         """Where one OEM truly is now: device um and whether camera and projector field hold it."""

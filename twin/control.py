@@ -121,8 +121,7 @@ class Controller:
         self.kinematics = KinematicsModule(state, self.devices.projector)
         if s.realtime:
             s.max_lag_s["kinematics"] = self.scenario.realtime.max_lag_periods / sc.kinematics.rate_hz
-            if state.ready:
-                self.kinematics.warm_up()
+            self.kinematics.warm_up()
         for module, config in ((self.perception, sc.perception), (TaskModule(state, s), sc.task),
                                (self.pathfinding, sc.pathfinding), (self.kinematics, sc.kinematics)):
             s.add(self._with_faults(module), config.rate_hz, config.latency_s)

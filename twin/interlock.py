@@ -48,10 +48,15 @@ class Fault(Exception):
     """A fault that ends the run: the interlock trips with ``cause``."""
 
     def __init__(self, cause: str, detail: str, wall_s: float | None = None) -> None:
-        super().__init__(f"{cause}: {detail}")
+        wall_s = time.monotonic() if wall_s is None else wall_s  # when it happened
+        # simpy re-raises a process's exception as type(e)(*e.args): keep all in args
+        super().__init__(cause, detail, wall_s)
         self.cause = cause
         self.detail = detail
-        self.wall_s = time.monotonic() if wall_s is None else wall_s  # when it happened
+        self.wall_s = wall_s
+
+    def __str__(self) -> str:
+        return f"{self.cause}: {self.detail}"
 
 
 class FieldRefused(Exception):
@@ -93,10 +98,13 @@ class SafetyInterlock:
         return self.trip_record is not None
 
     def arm(self) -> None:
-        """A new run may switch the field on from now (once per interlock: a trip latches)."""
+        """A new run may switch the field on from now (once per interlock: a trip latches).
+        The field starts off, whatever state the generator was left in."""
         with self._lock:
             if self.tripped:
                 raise FieldRefused("the interlock has tripped; a new run arms a new one")
+        self.switch_off("armed")
+        with self._lock:
             self._armed = True
 
     def switch_on(self, reason: str) -> None:

@@ -166,6 +166,8 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
     devices = Devices(rig.stage, rig.projector, rig.field,
                       pose_sensor=None if vision else rig.pose_sensor,
                       camera=rig.camera if vision else None)
+    if vision and realtime:
+        rig.camera.warm_up()
     checks = None
     if scenario.faults:  # the twin misbehaves as the scenario says (hardware/faults.py)
         faults = FaultClock(list(scenario.faults), scheduler.clock_s, realtime,
@@ -178,7 +180,9 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
     failure_truth: dict[int, dict[str, Any]] = {}
 
     def score_failure(row: dict[str, Any]) -> None:
-        if row["event"] == "failure":
+        # The loop's OEM k is scored as the rig's OEM k; a loop OEM with no true one (vision
+        # took something else for an OEM) has no truth to score against.
+        if row["event"] == "failure" and row["oem"] < len(rig.world.oem_xy_um):
             failure_truth[row["oem"]] = rig.oem_truth(row["oem"])
 
     controller = Controller(scenario, seed, devices, scheduler, progress=progress,
@@ -211,9 +215,11 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     run_wall_start = time.perf_counter()
     restore = _trip_on_signals(controller, scheduler)
     switch_interval = sys.getswitchinterval()
+    stop_physics: Callable[[], None] = lambda: None
     try:
         if realtime:
             sys.setswitchinterval(scenario.realtime.switch_interval_s)
+            stop_physics = rig.keep_time()
             if controller.watchdog is not None:
                 controller.watchdog.start()
         try:
@@ -229,6 +235,7 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
         if controller.watchdog is not None:
             controller.watchdog.stop()
         interlock.shutdown()
+        stop_physics()
         release = getattr(rig, "fault_clock", None)
         if release is not None:
             release.released.set()  # hung injected calls give up

@@ -172,7 +172,8 @@ class Surveys:
         state.box = state.space.box(state.stage_xy)
         state.last_seen_s[:] = self.scheduler.now_s()
         state.surveyed = True
-        assign_initial_targets(state, self.scheduler.now_s())
+        now = self.scheduler.now_s()
+        yield from self.scheduler.compute("initialisation", lambda: assign_initial_targets(state, now))
 
     def with_vision(self, vision: VisionPerception) -> Generator[Any, Any, None]:
         """Tile the device, stitch M, find the OEMs (merged closer than m_s / 2); then the
@@ -183,8 +184,14 @@ class Surveys:
         found_apt: list[np.ndarray] = []
         for axis in survey_tiles(state):
             yield from self.move(np.array(axis))
-            observation = vision.observe(state.stage.odometry_now_um())
-            vision.stitch(observation)
+            odometry = state.stage.odometry_now_um()
+
+            def look(odometry: np.ndarray = odometry) -> Any:
+                observation = vision.observe(odometry)
+                vision.stitch(observation)
+                return observation
+
+            observation = yield from self.scheduler.compute("survey", look)
             for k in range(len(observation.xy_um)):
                 p = observation.xy_um[k]
                 if all(np.hypot(*(p - q)) >= state.oem_radius_um for q in found_xy):
@@ -198,9 +205,13 @@ class Surveys:
         for k in range(len(xy)):
             vision.tracker.add(xy[k], found_theta[k], found_apt[k], now)
         stitcher = vision.stitcher
-        prepare(state, self.projector, LabeledMap(stitcher.obstacles.astype(bool),
-                                                  stitcher.resolution_um, stitcher.clearance_um()),
-                xy, np.array(found_theta), np.ones(len(xy), bool))
-        state.events.add(now, "survey", oems_found=len(xy))
-        state.last_seen_s[:] = now
-        assign_initial_targets(state, now)
+
+        def initialise() -> None:  # the roadmap takes seconds: on a worker in wall-clock time
+            prepare(state, self.projector, LabeledMap(stitcher.obstacles.astype(bool),
+                                                      stitcher.resolution_um, stitcher.clearance_um()),
+                    xy, np.array(found_theta), np.ones(len(xy), bool))
+            state.events.add(now, "survey", oems_found=len(xy))
+            state.last_seen_s[:] = now
+            assign_initial_targets(state, now)
+
+        yield from self.scheduler.compute("initialisation", initialise)

@@ -9,8 +9,6 @@ never waits for another module.
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 
 from hardware.interfaces import Projector
@@ -31,10 +29,17 @@ class KinematicsModule:
         self.show_patterns()
         return None
 
-    def warm_up(self) -> None:
-        """Compile and load the kernel before a wall-clock run, on a copy of the movers: the
+    @staticmethod
+    def warm_up() -> None:
+        """Load the compiled kernel before a wall-clock run, on two throw-away movers: the
         first call costs tens of ms, which the 500 Hz loop cannot lose."""
-        self._advance(copy.deepcopy(self.state.movers), 0)
+        m = Movers.build(np.zeros((1, 2)), np.zeros(1), (1.0, 1.0, 1.0, 1.0), 1.0, 1.0, True,
+                         np.ones((1, 2)), np.zeros(1), np.ones((1, 2)), (1.0, 1.0, 1.0, 1.0))
+        kinematics_step(0.002, m.pos, m.theta, m.vel, m.omega, m.acc, m.a_max, m.s_max,
+                        m.alpha_max, m.omega_max, m.radius, m.kind, m.enabled, m.bounded,
+                        np.array([-1e9, -1e9, 1e9, 1e9]), m.allow_reverse, m.paths, m.path_len,
+                        m.path_node, m.path_radius, np.full((4, 4), 10.0, np.float32), 1.0,
+                        np.zeros((2, 1, 3)), 0, 0.0, 0.0, 0.0, m.travelled)
 
     def _advance(self, m: Movers, index: int) -> None:
         state = self.state
