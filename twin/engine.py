@@ -33,7 +33,7 @@ import simpy.rt
 from simpy.core import StopSimulation
 from simpy.events import Event
 
-from hardware.interfaces import DeviceError
+from hardware.interfaces import DeviceError, DeviceTimeout
 from twin.interlock import Fault
 
 Update = Callable[[], None]
@@ -396,8 +396,9 @@ class Scheduler:
 
 
 class _faults_named:  # noqa: N801 - used as a context manager
-    """Turns what a module raises into a :class:`Fault` that names the module: a device's
-    error is ``device_error``, anything else ``module_exception``."""
+    """Turns what a module raises into a :class:`Fault` that names the module: a device that
+    did not answer is ``device_timeout``, a device's error ``device_error``, anything else
+    ``module_exception``."""
 
     def __init__(self, module: str) -> None:
         self.module = module
@@ -410,6 +411,7 @@ class _faults_named:  # noqa: N801 - used as a context manager
         if error is None or isinstance(error, (Fault, RunStopped, GeneratorExit)) or not isinstance(
                 error, Exception):
             return False
-        cause = "device_error" if isinstance(error, DeviceError) else "module_exception"
+        cause = ("device_timeout" if isinstance(error, DeviceTimeout) else
+                 "device_error" if isinstance(error, DeviceError) else "module_exception")
         raise Fault(cause, f"{self.module}: {type(error).__name__}: {error}",
                     getattr(error, "oemtwin_wall_s", None)) from error
