@@ -7,10 +7,11 @@ Runs the scenario with ``--realtime`` for the given wall seconds (after set-up:
 rig, calibration, renderer) and prints, for every module, the achieved rate
 against its configured rate and the p50 / p99 / max lag of its starts, then the
 targets of issue 10 for kinematics (>= 490 Hz, p99 < 2 ms, max < 10 ms),
-perception (>= 8 Hz) and path-finding (2 Hz). ``--fifo`` asks for real-time
-priority (SCHED_FIFO) for the whole process; it says so when it lacks the
-privilege. The lag bound of the interlock is lifted here (a trip would end the
-measurement early); the run says when it tripped anyway.
+perception (>= 8 Hz) and path-finding (2 Hz). ``--fifo`` runs the control
+thread at real-time priority (SCHED_FIFO, as ``oemtwin run --fifo``); it says
+so when it lacks the privilege. The interlock's lag and frame-gap bounds are
+lifted here (a trip would end the measurement early); it says when a run
+tripped anyway.
 """
 
 from __future__ import annotations
@@ -33,12 +34,6 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fifo", action="store_true", help="SCHED_FIFO real-time priority")
     args = parser.parse_args()
-    if args.fifo:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-            print("real-time priority: SCHED_FIFO 10")
-        except PermissionError:
-            print("real-time priority: refused (needs CAP_SYS_NICE or root); normal priority")
     scenario = load_scenario(args.scenario)
     scenario = scenario.model_copy(update={
         "perception": args.perception,
@@ -47,12 +42,13 @@ def main() -> int:
     })
     with tempfile.TemporaryDirectory() as out:
         record = run_scenario(scenario, args.seed, Path(out) / "run", realtime=True,
-                              time_limit_s=args.seconds)
+                              time_limit_s=args.seconds, fifo=args.fifo)
     timing = record["_timing"]
     rates = {name: getattr(scenario.modules, name).rate_hz
              for name in ("kinematics", "perception", "task", "pathfinding", "stage_planning")}
     print(f"{scenario.name}, perception {args.perception}, {timing['run_wall_s']:.1f} wall s "
-          f"(set-up {timing['setup_wall_s']:.1f} s), {os.cpu_count()} cores")
+          f"(set-up {timing['setup_wall_s']:.1f} s), {os.cpu_count()} cores, control thread at "
+          f"{timing['control_thread_priority']} priority")
     print(f"{'module':16s} {'rate Hz':>8s} {'of':>6s} {'p50 lag ms':>11s} {'p99 lag ms':>11s} "
           f"{'max lag ms':>11s} {'p99 compute ms':>15s} {'missed':>7s}")
     for name, t in timing["modules"].items():

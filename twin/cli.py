@@ -1,6 +1,6 @@
 """The ``oemtwin`` command line.
 
-    oemtwin run SCENARIO [--seed N] [--out DIR] [--realtime] [--time-limit-s T] [--perception P]
+    oemtwin run SCENARIO [--seed N] [--out DIR] [--realtime [--fifo]] [--time-limit-s T] [--perception P]
                          [--calibration C]
     oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR [--perception P] [--calibration C]
     oemtwin calibrate SCENARIO [--seed N] [--out calibration.json]
@@ -41,6 +41,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--out", type=Path, default=None, help="run directory (default runs/NAME-seedN)")
     run.add_argument("--realtime", action="store_true", help="wall-clock time (simpy.rt)")
+    run.add_argument("--fifo", action="store_true",
+                     help="with --realtime: the control thread at SCHED_FIFO priority")
     run.add_argument("--time-limit-s", type=float, default=None,
                      help="stop earlier than the scenario's time limit")
     run.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -125,8 +127,12 @@ def _main(argv: list[str] | None) -> int:
         out = args.out or Path("runs") / f"{scenario.name}-seed{args.seed}"
         if not args.quiet:
             print(f"oemtwin: running {scenario.name} seed {args.seed} -> {out}", file=sys.stderr)
+        if args.fifo and not args.realtime:
+            print("oemtwin: --fifo needs --realtime", file=sys.stderr)
+            return EXIT_BAD_INPUT
         record = run_scenario(scenario, args.seed, out, realtime=args.realtime,
-                              progress=not args.quiet, time_limit_s=args.time_limit_s)
+                              progress=not args.quiet, time_limit_s=args.time_limit_s,
+                              fifo=args.fifo)
         timing = record.pop("_timing")
         print(json.dumps(record["metrics"], indent=2, sort_keys=True))
         if args.realtime:

@@ -20,6 +20,7 @@ clock's model of the worker.
 
 from __future__ import annotations
 
+import os
 import time
 from array import array
 from collections.abc import Callable, Generator
@@ -365,7 +366,9 @@ class Scheduler:
         self.finished.callbacks.append(StopSimulation.callback)
         if self.realtime:
             self.env.process(self._guard())
-            self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="oemtwin-module")
+            # Workers compute at normal priority even when the control thread runs at SCHED_FIFO.
+            self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="oemtwin-module",
+                                            initializer=normal_priority)
             assert isinstance(self.env, simpy.rt.RealtimeEnvironment)
             self.env.sync()
         self._started = True
@@ -415,3 +418,25 @@ class _faults_named:  # noqa: N801 - used as a context manager
                  "device_error" if isinstance(error, DeviceError) else "module_exception")
         raise Fault(cause, f"{self.module}: {type(error).__name__}: {error}",
                     getattr(error, "oemtwin_wall_s", None)) from error
+
+
+def fifo_priority(level: int = 10) -> str | None:
+    """Put the calling thread at SCHED_FIFO ``level``; None when done, else why not.
+
+    Against other processes on the same cores (the twin's rendering, a viewer), a 500 Hz
+    loop at real-time priority keeps its lag far lower than at normal priority.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return "this system has no SCHED_FIFO"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(level))
+    except PermissionError:
+        return ("no privilege for SCHED_FIFO (run as root, or grant CAP_SYS_NICE or an rtprio "
+                "limit in /etc/security/limits.conf)")
+    return None
+
+
+def normal_priority() -> None:
+    """Put the calling thread back at SCHED_OTHER (threads inherit their creator's policy)."""
+    if hasattr(os, "sched_setscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))

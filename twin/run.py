@@ -26,7 +26,7 @@ from twin.calibration.accuracy import calibration_errors
 from twin.calibration.file import CalibrationFileError, read_calibration, to_loop_calibration
 from twin.calibration.simulated import calibrate_simulated, rig_identity
 from twin.control import Controller, Devices
-from twin.engine import RunStopped, Scheduler
+from twin.engine import RunStopped, Scheduler, fifo_priority, normal_priority
 from twin.interlock import Fault
 from twin.records import RESULT_SCHEMA, dumps_json, write_record
 
@@ -200,12 +200,14 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
 
 def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
                  realtime: bool = False, progress: bool = False,
-                 time_limit_s: float | None = None) -> dict[str, Any]:
+                 time_limit_s: float | None = None, fifo: bool = False) -> dict[str, Any]:
     """Run the harvesting task; returns the result record and writes the run directory.
 
     The result is a function of (scenario, seed) only: no wall time enters it. A run that
     a fault ends (see ``twin/interlock.py``) still writes a complete record, whose
-    ``aborted`` holds {cause, at_s, detail}; the field is off on every way out.
+    ``aborted`` holds {cause, at_s, detail}; the field is off on every way out. ``fifo``
+    (wall-clock runs): the control thread and the watchdog at SCHED_FIFO priority; when the
+    process lacks the privilege it says so on stderr and runs at normal priority.
     """
     wall_start = time.perf_counter()
     scheduler, rig, controller, failure_truth = assemble(scenario, seed, realtime, progress)
@@ -216,10 +218,16 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     restore = _trip_on_signals(controller, scheduler)
     switch_interval = sys.getswitchinterval()
     stop_physics: Callable[[], None] = lambda: None
+    priority = "normal"
     try:
         if realtime:
             sys.setswitchinterval(scenario.realtime.switch_interval_s)
-            stop_physics = rig.keep_time()
+            stop_physics = rig.keep_time()  # the twin's own thread: normal priority
+            if fifo:
+                refused = fifo_priority()
+                priority = "normal" if refused else "SCHED_FIFO"
+                if refused:
+                    print(f"oemtwin: --fifo: {refused}; running at normal priority", file=sys.stderr)
             if controller.watchdog is not None:
                 controller.watchdog.start()
         try:
@@ -231,6 +239,7 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
             end_s = scheduler.now_s()
     finally:
         restore()
+        normal_priority()
         sys.setswitchinterval(switch_interval)
         if controller.watchdog is not None:
             controller.watchdog.stop()
@@ -255,6 +264,8 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
         "modules": scheduler.timing_report(run_wall_s),
         "python": platform.python_version(),
     }
+    if realtime:
+        timing["control_thread_priority"] = priority
     if interlock.trip_record is not None:
         timing["interlock_trip"] = {"cause": interlock.trip_record.cause,
                                     "fault_to_off_s": interlock.trip_record.fault_to_off_s}

@@ -16,6 +16,7 @@ thread may be the one that hangs) and asks the scheduler to stop the run.
 from __future__ import annotations
 
 import functools
+import itertools
 import threading
 import time
 from collections.abc import Callable
@@ -23,6 +24,9 @@ from typing import Any
 
 from twin.engine import Deadline, Scheduler
 from twin.interlock import SafetyInterlock
+
+
+_CALLS = itertools.count(1)
 
 
 class GuardedDevice:
@@ -48,7 +52,7 @@ class GuardedDevice:
         @functools.wraps(attribute)
         def guarded(*args: Any, **kwargs: Any) -> Any:
             started = time.monotonic()
-            key = id(args) ^ threading.get_ident()
+            key = -next(_CALLS)  # negative: apart from the scheduler's keys (ids, positive)
             deadlines[key] = Deadline(f"{label}.{name}", "device_timeout", started, started + timeout_s)
             try:
                 return attribute(*args, **kwargs)
