@@ -50,12 +50,13 @@ def main() -> int:
           f"(set-up {timing['setup_wall_s']:.1f} s), {os.cpu_count()} cores, control thread at "
           f"{timing['control_thread_priority']} priority")
     print(f"{'module':16s} {'rate Hz':>8s} {'of':>6s} {'p50 lag ms':>11s} {'p99 lag ms':>11s} "
-          f"{'max lag ms':>11s} {'p99 compute ms':>15s} {'missed':>7s}")
+          f"{'max lag ms':>11s} {'p50 compute ms':>15s} {'p99 compute ms':>15s} {'missed':>7s}")
     for name, t in timing["modules"].items():
         configured = rates.get(name)
         print(f"{name:16s} {t['achieved_rate_hz']:8.2f} {configured or float('nan'):6.1f} "
               f"{t['p50_lag_s'] * 1e3:11.3f} {t['p99_lag_s'] * 1e3:11.3f} {t['max_lag_s'] * 1e3:11.3f} "
-              f"{t['p99_compute_s'] * 1e3:15.3f} {t['missed_starts']:7d}")
+              f"{t['p50_compute_s'] * 1e3:15.3f} {t['p99_compute_s'] * 1e3:15.3f} "
+              f"{t['missed_starts']:7d}")
     k = timing["modules"]["kinematics"]
     p = timing["modules"]["perception"]
     f = timing["modules"]["pathfinding"]

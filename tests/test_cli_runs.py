@@ -41,7 +41,15 @@ def test_realtime_run_reports_module_rates_and_lags(tmp_path):
     assert timing["sim_s_per_wall_s"] <= 1.05  # wall-clock time never runs ahead
     kinematics = timing["modules"]["kinematics"]
     assert kinematics["calls"] > 100 and kinematics["achieved_rate_hz"] > 0
-    assert "mean_lag_s" in kinematics and "max_lag_s" in kinematics
+    for key in ("mean_lag_s", "p50_lag_s", "p99_lag_s", "max_lag_s", "p99_compute_s",
+                "missed_starts"):
+        assert key in kinematics, key
+    assert kinematics["p50_lag_s"] <= kinematics["p99_lag_s"] <= kinematics["max_lag_s"]
+    # one summary line: every module's rate and p99 lag
+    summary = [line for line in result.stderr.splitlines() if "kinematics" in line]
+    assert len(summary) == 1 and "p99 lag" in summary[0]
+    record = json.loads((out / "result.json").read_text())
+    assert "aborted" not in record
 
 
 def test_snap_writes_a_16_bit_frame_and_its_truth(tmp_path):

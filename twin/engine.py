@@ -128,6 +128,7 @@ class ModuleTiming:
             "p50_lag_s": round(_percentile(self.lags_s, 50), 6),
             "p99_lag_s": round(_percentile(self.lags_s, 99), 6),
             "max_lag_s": round(float(lags.max()), 6) if len(lags) else 0.0,
+            "p50_compute_s": round(_percentile(self.computes_s, 50), 6),
             "p99_compute_s": round(_percentile(self.computes_s, 99), 6),
             "max_compute_s": round(float(np.max(np.frombuffer(self.computes_s, float))), 6)
             if len(self.computes_s) else 0.0,

@@ -40,12 +40,12 @@ KIND_WANDERER = 1
 ROTATE_FIRST_TOLERANCE_RAD = 0.05
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _clearance(clear_map: np.ndarray, res: float, x: float, y: float) -> float:
     col = int(math.floor(x / res))
     row = int(math.floor(y / res))
@@ -55,7 +55,7 @@ def _clearance(clear_map: np.ndarray, res: float, x: float, y: float) -> float:
     return clear_map[row, col] - res
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def static_capsule_clear(clear_map: np.ndarray, res: float, px: float, py: float, dx: float,
                          dy: float, length: float, radius: float) -> bool:
     """True if a disc of ``radius`` swept from p along unit d for ``length`` stays in free space.
@@ -77,7 +77,7 @@ def static_capsule_clear(clear_map: np.ndarray, res: float, px: float, py: float
         t = min(length, t + max(c - r, step_min))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _dynamic_capsule_clear(i: int, pos: np.ndarray, radius: np.ndarray, stop_um: np.ndarray,
                            neighbours: np.ndarray, n_neighbours: int, dx: float, dy: float,
                            length: float) -> bool:
@@ -100,12 +100,12 @@ def _dynamic_capsule_clear(i: int, pos: np.ndarray, radius: np.ndarray, stop_um:
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _inside_box(box: np.ndarray, x: float, y: float) -> bool:
     return box[0] <= x <= box[2] and box[1] <= y <= box[3]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _clamp2(x: float, y: float, limit: float) -> tuple[float, float]:
     norm = math.hypot(x, y)
     if norm > limit and norm > 0.0:
@@ -113,7 +113,7 @@ def _clamp2(x: float, y: float, limit: float) -> tuple[float, float]:
     return x, y
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, res, bounded, box,
                 dx, dy, length) -> bool:
     px, py = pos[i, 0], pos[i, 1]
@@ -124,7 +124,7 @@ def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, re
     return _dynamic_capsule_clear(i, pos, radius, stop_um, neighbours, n_neighbours, dx, dy, length)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius,
                     kind, enabled, bounded, box, allow_reverse, paths, path_len, path_node,
                     path_radius, clear_map, res, wander_draws, draw_index, wander_rate_rad,

@@ -101,20 +101,18 @@ class Watchdog:
         if s.paused:
             return False
         running_since = s.resumed_wall_s
-        beat = s.kinematics_heartbeat_wall_s()
-        if beat is not None and running_since is not None:
-            due = max(beat, running_since) + self.kinematics_bound_s
-            if now_wall_s > due:
-                self._trip("kinematics_lag", f"no kinematics step for more than "
-                           f"{self.kinematics_bound_s:.3f} s", due)
-                return True
-        if self.frame_gap_s is not None and self.last_frame_wall_s is not None:
-            frame = self.last_frame_wall_s()
-            if frame is not None and running_since is not None:
-                due = max(frame, running_since) + self.frame_gap_s
+        if running_since is None:
+            return False
+        frame = self.last_frame_wall_s() if self.last_frame_wall_s is not None else None
+        for last, bound_s, cause, what in (
+                (s.kinematics_heartbeat_wall_s(), self.kinematics_bound_s, "kinematics_lag",
+                 "kinematics step"),
+                (frame, self.frame_gap_s, "frame_gap", "new camera frame")):
+            # Counted from the later of the last event and the modules' resumption.
+            if last is not None and bound_s is not None:
+                due = max(last, running_since) + bound_s
                 if now_wall_s > due:
-                    self._trip("frame_gap", f"no new camera frame for more than "
-                               f"{self.frame_gap_s:.3f} s", due)
+                    self._trip(cause, f"no {what} for more than {bound_s:.3f} s", due)
                     return True
         return False
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from hardware.interfaces import PoseSensor, Projector
 from twin.engine import Scheduler
+from twin.interlock import Fault
 from twin.mapping import LabeledMap
 from twin.perception.pipeline import VisionPerception
 from twin.planning.assignment import assign_targets
@@ -182,12 +183,17 @@ class Surveys:
         found_xy: list[np.ndarray] = []
         found_theta: list[float] = []
         found_apt: list[np.ndarray] = []
+        last_frame_s = [-np.inf]
         for axis in survey_tiles(state):
             yield from self.move(np.array(axis))
             odometry = state.stage.odometry_now_um()
 
             def look(odometry: np.ndarray = odometry) -> Any:
                 observation = vision.observe(odometry)
+                if observation.frame.timestamp_s <= last_frame_s[0]:
+                    # An old frame would be stitched at the new stage position: ghosts in M.
+                    raise Fault("frame_gap", "the camera delivered no new frame to the survey")
+                last_frame_s[0] = observation.frame.timestamp_s
                 vision.stitch(observation)
                 return observation
 

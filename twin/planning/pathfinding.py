@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 from twin.steering import static_capsule_clear
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _segment_clear(clear_map, res, ax, ay, bx, by, radius) -> bool:
     dx, dy = bx - ax, by - ay
     length = math.hypot(dx, dy)
@@ -33,7 +33,7 @@ def _segment_clear(clear_map, res, ax, ay, bx, by, radius) -> bool:
     return static_capsule_clear(clear_map, res, ax, ay, dx / length, dy / length, length, radius)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _segments_hit_discs(a: np.ndarray, b: np.ndarray, centres: np.ndarray, reach: np.ndarray
                         ) -> np.ndarray:
     """hit[s] is True if segment a[s]-b[s] passes closer than reach[d] to any centre[d]."""
@@ -51,7 +51,7 @@ def _segments_hit_discs(a: np.ndarray, b: np.ndarray, centres: np.ndarray, reach
     return hit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _grid_edges(a, b, cell_um, n_cols, n_rows):
     """CSR of roadmap edges per grid cell (an edge lists in every cell its bounding box meets)."""
     counts = np.zeros(n_cols * n_rows + 1, np.int64)
@@ -77,7 +77,7 @@ def _grid_edges(a, b, cell_um, n_cols, n_rows):
     return counts, out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_rows, centres, reach,
                             stamp):
     """Indices of edges passing closer than reach[d] to some centre[d] (each edge once)."""
@@ -108,7 +108,7 @@ def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_row
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _astar(xy, indptr, indices, weights, edge_ids, edge_ok, start_nodes, start_costs,
            goal_nodes, goal_costs, goal_xy):
     """A* on the roadmap with virtual start and goal; returns the node sequence (may be empty)."""
