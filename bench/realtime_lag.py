@@ -33,6 +33,7 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fifo", action="store_true", help="SCHED_FIFO real-time priority")
+    parser.add_argument("--out", type=Path, default=None, help="keep the run's record here")
     args = parser.parse_args()
     scenario = load_scenario(args.scenario)
     scenario = scenario.model_copy(update={
@@ -40,8 +41,8 @@ def main() -> int:
         "realtime": scenario.realtime.model_copy(update={"max_lag_periods": 1e6,
                                                          "frame_gap_periods": 1e6}),
     })
-    with tempfile.TemporaryDirectory() as out:
-        record = run_scenario(scenario, args.seed, Path(out) / "run", realtime=True,
+    with tempfile.TemporaryDirectory() as scratch:
+        record = run_scenario(scenario, args.seed, args.out or Path(scratch) / "run", realtime=True,
                               time_limit_s=args.seconds, fifo=args.fifo)
     timing = record["_timing"]
     rates = {name: getattr(scenario.modules, name).rate_hz
@@ -62,7 +63,8 @@ def main() -> int:
     f = timing["modules"]["pathfinding"]
     print(f"kinematics: {k['achieved_rate_hz']:.1f} Hz (target >= 490: "
           f"{k['achieved_rate_hz'] / 490:.3f}x), p99 lag {k['p99_lag_s'] * 1e3:.2f} ms (target < 2: "
-          f"{2e-3 / max(k['p99_lag_s'], 1e-9):.2f}x), max {k['max_lag_s'] * 1e3:.2f} ms (target < 10)")
+          f"{2e-3 / max(k['p99_lag_s'], 1e-9):.2f}x), max {k['max_lag_s'] * 1e3:.2f} ms (target < 10; "
+          f"at {k['max_lag_at_s']:.3f} s)")
     print(f"perception: {p['achieved_rate_hz']:.2f} Hz (target >= 8: {p['achieved_rate_hz'] / 8:.3f}x); "
           f"path-finding: {f['achieved_rate_hz']:.2f} Hz (target 2)")
     if "aborted" in record:

@@ -349,6 +349,9 @@ class RealtimeConfig(_Model):
         3, description="threads on which heavy modules (perception, path-finding, stage planning) compute")
     switch_interval_s: PositiveFloat = Field(
         0.0005, description="Python's thread switch interval while a realtime run lasts (sys.setswitchinterval)")
+    perception_process: bool = Field(
+        True, description="with vision, detect and label frames in a child process (frames in shared "
+        "memory), so that the detector's Python parts do not hold the control thread's GIL")
 
 
 FAULT_KINDS = ("camera_stops", "camera_late", "stage_raises", "stage_never_settles",

@@ -130,6 +130,9 @@ class Controller:
         self.stage_planning = StagePlanning(state, s, self.interlock, self.devices.projector,
                                             self.devices.pose_sensor, self.vision, self.module_fault)
         s.add_process("stage_planning", self.stage_planning.process)
+        if s.realtime and self.vision is not None:
+            stitcher = self.vision.stitcher
+            self.stage_planning.on_move = lambda axis: s.prefetch(lambda: stitcher.prepare(axis))
         if s.realtime:
             rt = self.scenario.realtime
             s.add(FieldReadback(self.interlock), rt.field_check_hz, runs_during_stage_motion=True)
@@ -138,9 +141,16 @@ class Controller:
                 s, self.interlock, rt.watchdog_hz, rt.max_lag_periods / sc.kinematics.rate_hz,
                 vision.frame_gap_s if vision else None,
                 (lambda: vision.last_new_frame_wall_s) if vision else None)
+        if s.realtime and self.vision is not None and self.scenario.realtime.perception_process:
+            self.vision.analyse_in_a_process()
         self.interlock.arm()
         if not s.paused:
             self.interlock.switch_on("start")
+
+    def close(self) -> None:
+        """Release what the run started beside the scheduler (the perception process)."""
+        if self.vision is not None:
+            self.vision.close()
 
     def _with_faults(self, module: Any) -> Any:
         if self.module_fault is None:

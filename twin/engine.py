@@ -20,6 +20,7 @@ clock's model of the worker.
 
 from __future__ import annotations
 
+import gc
 import os
 import time
 from array import array
@@ -105,14 +106,19 @@ class ModuleTiming:
     wall_s: float = 0.0
     missed_starts: int = 0
     stale_updates: int = 0
+    max_lag_at_s: float = 0.0  # loop time of the start that came latest
+    _max_lag_s: float = -1.0
     lags_s: array = field(default_factory=lambda: array("d"))
     computes_s: array = field(default_factory=lambda: array("d"))
 
-    def record(self, lag_s: float | None, compute_s: float) -> None:
-        """One start; ``lag_s`` None in simulated time (where starts are never late)."""
+    def record(self, lag_s: float | None, compute_s: float, now_s: float) -> None:
+        """One start at loop time ``now_s``; ``lag_s`` None in simulated time (where starts
+        are never late)."""
         self.calls += 1
         self.wall_s += compute_s
         if lag_s is not None:
+            if not self.lags_s or lag_s > max(self._max_lag_s, 0.0):
+                self._max_lag_s, self.max_lag_at_s = lag_s, now_s
             self.lags_s.append(lag_s)
         self.computes_s.append(compute_s)
 
@@ -128,6 +134,7 @@ class ModuleTiming:
             "p50_lag_s": round(_percentile(self.lags_s, 50), 6),
             "p99_lag_s": round(_percentile(self.lags_s, 99), 6),
             "max_lag_s": round(float(lags.max()), 6) if len(lags) else 0.0,
+            "max_lag_at_s": round(self.max_lag_at_s, 6),
             "p50_compute_s": round(_percentile(self.computes_s, 50), 6),
             "p99_compute_s": round(_percentile(self.computes_s, 99), 6),
             "max_compute_s": round(float(np.max(np.frombuffer(self.computes_s, float))), 6)
@@ -196,6 +203,8 @@ class Scheduler:
                 self.paused_wall_s += now - self._paused_since_wall_s
         elif value and not self._paused:
             self._paused_since_wall_s = now
+            if self.realtime and self._started:
+                gc.collect()  # the modules wait anyway: the one time a full collection is free
         self._paused = value
 
     # ------------------------------------------------------------------ clocks
@@ -261,7 +270,7 @@ class Scheduler:
                             started = time.perf_counter()
                             update = module.step(self.now_s())
                             compute_s = time.perf_counter() - started
-                        timing.record(lag, compute_s)
+                        timing.record(lag, compute_s, self.now_s())
                         if beats:
                             self._kinematics_beat_wall_s = time.monotonic()
                         if update is not None:
@@ -316,8 +325,15 @@ class Scheduler:
             started = time.perf_counter()
             result = work()
             compute_s = time.perf_counter() - started
-        timing.record(lag, compute_s)
+        timing.record(lag, compute_s, self.now_s())
         return result
+
+    def prefetch(self, work: Callable[[], Any]) -> None:
+        """Wall-clock runs: start ``work()`` on a worker and do not wait for it (its result is
+        a cache that a module fills itself otherwise; its errors are that module's to meet).
+        Simulated runs: nothing."""
+        if self.realtime and self._pool is not None:
+            self._pool.submit(work)
 
     def add_process(self, name: str, body: Callable[[], Generator[Event, Any, None]]) -> None:
         """A module written as its own simpy process (for example, stage motion)."""
@@ -372,11 +388,23 @@ class Scheduler:
                                             initializer=normal_priority)
             assert isinstance(self.env, simpy.rt.RealtimeEnvironment)
             self.env.sync()
+        thresholds = gc.get_threshold()
+        if self.realtime:
+            # A full collection walks every object (the roadmap, the map) and takes tens of
+            # ms, which the 500 Hz loop cannot lose: collect now, keep what set-up made out
+            # of the collector's way, and collect the oldest generation only while the modules
+            # are paused (stage moves). Young generations still collect as usual (< 2 ms).
+            gc.collect()
+            gc.freeze()
+            gc.set_threshold(thresholds[0], thresholds[1], 1 << 30)
         self._started = True
         self.resumed_wall_s = self._paused_since_wall_s = time.monotonic()
         try:
             self.env.run(until=limit)
         finally:
+            if self.realtime:
+                gc.set_threshold(*thresholds)
+                gc.unfreeze()
             if self._pool is not None:
                 # A worker stuck in a device call is not waited for: the run has ended.
                 self._pool.shutdown(wait=False, cancel_futures=True)

@@ -222,12 +222,14 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     try:
         if realtime:
             sys.setswitchinterval(scenario.realtime.switch_interval_s)
-            stop_physics = rig.keep_time()  # the twin's own thread: normal priority
             if fifo:
                 refused = fifo_priority()
                 priority = "normal" if refused else "SCHED_FIFO"
                 if refused:
                     print(f"oemtwin: --fifo: {refused}; running at normal priority", file=sys.stderr)
+            # The twin's physics thread shares the control thread's priority: kinematics waits
+            # for its lock, and a preempted lock holder would stall the loop.
+            stop_physics = rig.keep_time()
             if controller.watchdog is not None:
                 controller.watchdog.start()
         try:
@@ -245,6 +247,7 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
             controller.watchdog.stop()
         interlock.shutdown()
         stop_physics()
+        controller.close()
         release = getattr(rig, "fault_clock", None)
         if release is not None:
             release.released.set()  # hung injected calls give up

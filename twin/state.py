@@ -65,13 +65,16 @@ class CalibratedStage:
         (a0, b0), (a1, b1) = corners.min(axis=0), corners.max(axis=0)
         return float(a0), float(b0), float(a1), float(b1)
 
+    def odometry_for(self, axis_um: np.ndarray) -> tuple[float, float]:
+        """The odometry that puts the optical axis at ``axis_um`` (map), within the limits."""
+        odometry = self.calibration.odometry_um(axis_um)
+        x0, y0, x1, y1 = self.device.get_limits_um()
+        return float(np.clip(odometry[0], x0, x1)), float(np.clip(odometry[1], y0, y1))
+
     def move_to(self, axis_um: np.ndarray) -> float:
         """Start a move that brings the optical axis to ``axis_um`` (map); returns its expected
         duration (s), settling included. Targets beyond the stage's limits are clipped."""
-        odometry = self.calibration.odometry_um(axis_um)
-        x0, y0, x1, y1 = self.device.get_limits_um()
-        return self.device.set_position_um(float(np.clip(odometry[0], x0, x1)),
-                                           float(np.clip(odometry[1], y0, y1)))
+        return self.device.set_position_um(*self.odometry_for(axis_um))
 
 
 class LoopState:

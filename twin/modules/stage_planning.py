@@ -11,7 +11,7 @@ velocities (zero after a move).
 
 from __future__ import annotations
 
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from typing import Any
 
 import numpy as np
@@ -40,6 +40,7 @@ class StagePlanning:
         self.vision = vision
         self.check_fault = check_fault or (lambda _name: None)
         self.settle_timeout_s = state.scenario.realtime.stage_settle_timeout_s
+        self.on_move: Callable[[np.ndarray], None] | None = None  # called as a move starts
         self.surveys = Surveys(state, scheduler, projector, self.settle_move)
 
     def settle_move(self, axis_um: np.ndarray) -> Generator[Any, Any, float]:
@@ -124,6 +125,8 @@ class StagePlanning:
         self.interlock.switch_off("stage move")
         clear_patterns(self.projector)
         state.movers.vel[: state.movers.n_oems] = 0.0
+        if self.on_move is not None:  # where the axis will be, if the stage gets there exactly
+            self.on_move(state.calibration.axis_um(np.asarray(state.stage.odometry_for(target))))
         duration = yield from self.settle_move(target)
         state.stage_xy = state.stage.axis_now_um()
         state.box = state.space.box(state.stage_xy)

@@ -17,8 +17,9 @@ from hardware.interfaces import Camera, Frame
 from scenarios.oem_geometry import CogwheelGeometry
 from scenarios.schema import Scenario
 from twin.calibration import LoopCalibration
-from twin.perception.detection import Detection, OemDetector
-from twin.perception.labeling import LabelingSettings, label_obstacles
+from twin.perception.detection import Detection
+from twin.perception.frame_analysis import FrameAnalysis, ProcessFrameAnalysis
+from twin.perception.labeling import LabelingSettings
 from twin.perception.slam import MapStitcher
 from twin.perception.tracking import Tracker
 
@@ -41,9 +42,11 @@ class VisionPerception:
         self.calibration = calibration
         self.camera = camera
         self.bit_depth = camera.get_bit_depth()
-        geometry = CogwheelGeometry.from_config(scenario.oems)
-        self.detector = OemDetector(geometry, calibration.pixel_size_um, bit_depth=self.bit_depth)
+        self.geometry = CogwheelGeometry.from_config(scenario.oems)
         self.labeling = LabelingSettings()
+        self.analysis: FrameAnalysis | ProcessFrameAnalysis = FrameAnalysis(
+            self.geometry, calibration.pixel_size_um, self.bit_depth, self.labeling)
+        self.detector = self.analysis.detector
         self.stitcher = MapStitcher(calibration, extent_um, self.labeling.scale)
         v = scenario.vision
         radius = scenario.oems.outer_diameter_um / 2
@@ -58,15 +61,23 @@ class VisionPerception:
     def process(self, frame: Frame, odometry_um: np.ndarray) -> Observation:
         """Detect, place on the map and label one frame taken at stage odometry ``odometry_um``."""
         axis = self.calibration.axis_um(odometry_um)
-        detections = self.detector.detect(frame.image)
+        detections, labeled = self.analysis.analyse(frame.image)
         uv = np.array([[d.x_px, d.y_px] for d in detections]).reshape(-1, 2)
         xy = self.calibration.pixels_to_map_um(uv, axis)
         theta = np.array([d.theta_rad for d in detections])  # the map's axes are the camera's
         rings = self.detector.settings.rings
         apt = np.array([d.apt for d in detections], float).reshape(len(detections), rings)
-        labeled = label_obstacles(frame.image, self.bit_depth, self.calibration.pixel_size_um,
-                                  self.labeling)
         return Observation(frame, axis, detections, xy, theta, apt, labeled)
+
+    def analyse_in_a_process(self) -> None:
+        """From now on, detection and labeling run in a child process (wall-clock runs)."""
+        if isinstance(self.analysis, FrameAnalysis):
+            height, width = self.camera.get_shape_px()
+            self.analysis = ProcessFrameAnalysis(self.geometry, self.calibration.pixel_size_um,
+                                                 self.bit_depth, self.labeling, (height, width))
+
+    def close(self) -> None:
+        self.analysis.close()
 
     def stitch(self, observation: Observation) -> tuple[int, int, int, int]:
         """Write the observation's labeled frame into M; its OEMs are not obstacles."""

@@ -30,15 +30,18 @@ class MapStitcher:
         rows = int(np.ceil((y1 - y0) / self.resolution_um))
         self.obstacles = np.zeros((rows, cols), np.uint8)
         self.observed = np.zeros((rows, cols), bool)
-        self._grid_axis: tuple[float, float] | None = None
-        self._grid: tuple[tuple[int, int, int, int], np.ndarray, np.ndarray, np.ndarray] | None = None
+        # Sampling grids by optical axis: the current field's, and the next one's when it was
+        # prepared during the stage move (:meth:`prepare`). Any thread may fill it.
+        self._grids: dict[tuple[float, float], tuple[tuple[int, int, int, int], np.ndarray,
+                                                     np.ndarray, np.ndarray]] = {}
 
     def _sampling(self, axis_um: np.ndarray) -> tuple[tuple[int, int, int, int], np.ndarray,
                                                         np.ndarray, np.ndarray]:
         """Map window under the field, and for its pixels the labeled frame's pixel (cached)."""
         key = (float(axis_um[0]), float(axis_um[1]))
-        if self._grid is not None and self._grid_axis == key:
-            return self._grid
+        grid = self._grids.get(key)
+        if grid is not None:
+            return grid
         half = np.array(self.calibration.field_um()) * 0.75  # the field, rotation and distortion
         lo = np.floor((axis_um - half - self.origin_um) / self.resolution_um).astype(int)
         hi = np.ceil((axis_um + half - self.origin_um) / self.resolution_um).astype(int)
@@ -47,7 +50,7 @@ class MapStitcher:
         c1, r1 = min(hi[0], cols), min(hi[1], rows)
         if c1 <= c0 or r1 <= r0:
             empty = np.zeros((0, 0), np.float32)
-            self._grid = ((0, 0, 0, 0), empty, empty, np.zeros((0, 0), bool))
+            grid = ((0, 0, 0, 0), empty, empty, np.zeros((0, 0), bool))
         else:
             cc, rr = np.meshgrid(np.arange(c0, c1), np.arange(r0, r1))
             points = np.column_stack([(cc.ravel() + 0.5) * self.resolution_um,
@@ -58,10 +61,17 @@ class MapStitcher:
                       & (uv[:, 1] <= height - 1))
             scaled = (uv + 0.5) * self.label_scale - 0.5
             shape = (r1 - r0, c1 - c0)
-            self._grid = ((r0, c0, r1, c1), scaled[:, 0].reshape(shape).astype(np.float32),
-                          scaled[:, 1].reshape(shape).astype(np.float32), inside.reshape(shape))
-        self._grid_axis = key
-        return self._grid
+            grid = ((r0, c0, r1, c1), scaled[:, 0].reshape(shape).astype(np.float32),
+                    scaled[:, 1].reshape(shape).astype(np.float32), inside.reshape(shape))
+        for old in list(self._grids)[:-1]:  # keep the newest one besides this
+            self._grids.pop(old, None)
+        self._grids[key] = grid
+        return grid
+
+    def prepare(self, axis_um: np.ndarray) -> None:
+        """Compute the sampling grid of a field ahead of its first frame (a few hundred ms
+        for a 2048 x 2048 camera): during the stage move that goes there."""
+        self._sampling(np.asarray(axis_um, float))
 
     def integrate(self, labeled: np.ndarray, axis_um: np.ndarray,
                   clear_xy_um: np.ndarray, clear_radius_um: float) -> tuple[int, int, int, int]:
