@@ -1,3 +1,6 @@
+from importlib import resources
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -48,3 +51,17 @@ def wanderer_movers(xy, semi_axes, limits=(100.0, 100.0, 0.1, 0.1)):
     return Movers.build(np.zeros((0, 2)), np.zeros(0), (400.0, 400.0, 4.0, 4.0), 100.0, 200.0,
                         True, xy, np.zeros(len(xy)), np.asarray(semi_axes, float).reshape(-1, 2),
                         limits)
+
+
+def scenario_file(tmp_path: Path, base: str, extra: str, **top: str) -> Path:
+    """A built-in scenario with top-level keys replaced and TOML appended."""
+    lines = []
+    for line in resources.files("scenarios").joinpath(f"{base}.toml").read_text().splitlines():
+        key = line.split("=")[0].strip()
+        if key in top:
+            line = f"{key} = {top.pop(key)}"
+        lines.append(line)
+    header = "".join(f"{key} = {value}\n" for key, value in top.items())
+    path = tmp_path / f"{base}-fault.toml"
+    path.write_text(header + "\n".join(lines) + "\n" + extra)
+    return path

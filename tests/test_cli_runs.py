@@ -32,8 +32,13 @@ def test_sweep_writes_runs_and_table_one(tmp_path):
 
 
 def test_realtime_run_reports_module_rates_and_lags(tmp_path):
+    from tests.conftest import scenario_file
+
     out = tmp_path / "rt"
-    result = oemtwin("run", "smoke", "--realtime", "--time-limit-s", "2", "--out", str(out),
+    # A loose lag bound: a loaded test machine must not trip the interlock here (the bound has
+    # tests of its own in test_interlock.py).
+    scenario = scenario_file(tmp_path, "smoke", "\n[realtime]\nmax_lag_periods = 500.0\n")
+    result = oemtwin("run", str(scenario), "--realtime", "--time-limit-s", "2", "--out", str(out),
                      "--quiet")
     assert result.returncode == 0, result.stderr
     timing = json.loads((out / "timing.json").read_text())

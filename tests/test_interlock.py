@@ -10,26 +10,12 @@ import signal
 import subprocess
 import sys
 import time
-from importlib import resources
 from pathlib import Path
 
 import pytest
 
+from tests.conftest import scenario_file
 from twin.interlock import EXIT_FAULT, EXIT_SIGINT
-
-
-def scenario_file(tmp_path: Path, base: str, extra: str, **top: str) -> Path:
-    """A built-in scenario with top-level keys replaced and TOML appended."""
-    lines = []
-    for line in resources.files("scenarios").joinpath(f"{base}.toml").read_text().splitlines():
-        key = line.split("=")[0].strip()
-        if key in top:
-            line = f"{key} = {top.pop(key)}"
-        lines.append(line)
-    header = "".join(f"{key} = {value}\n" for key, value in top.items())
-    path = tmp_path / f"{base}-fault.toml"
-    path.write_text(header + "\n".join(lines) + "\n" + extra)
-    return path
 
 
 # Loose lag bounds in these tests: on a loaded CI machine a lag trip could pre-empt the fault
@@ -105,7 +91,9 @@ def test_a_module_that_stalls_trips(tmp_path):
 
 def test_kinematics_that_stalls_trips_on_lag(tmp_path):
     # The control thread itself hangs: the watchdog, on its own thread, switches the field off.
-    scenario = scenario_file(tmp_path, "smoke", '[[faults]]\nkind = "module_stalls"\nat_s = 2.0\n'
+    # a bound of 50 ms: loose enough that load alone does not trip it first
+    scenario = scenario_file(tmp_path, "smoke", '\n[realtime]\nmax_lag_periods = 25.0\n'
+                             '[[faults]]\nkind = "module_stalls"\nat_s = 2.0\n'
                              'module = "kinematics"\ndelay_s = 1.0\n')
     out = tmp_path / "run"
     record = assert_tripped(out, run_realtime(scenario, out, 10), "kinematics_lag")
@@ -118,12 +106,13 @@ def test_camera_that_stops_trips_on_the_frame_gap(tmp_path):
                              calibration='"truth"')
     out = tmp_path / "run"
     record = assert_tripped(out, run_realtime(scenario, out, 30), "frame_gap")
-    assert record["perception"] == "vision"
+    assert record["perception"] == "vision" and record["aborted"]["at_s"] >= 1.0
 
 
 def test_sigint_to_a_running_realtime_run_trips_and_exits_130(tmp_path):
     out = tmp_path / "run"
-    process = subprocess.Popen([sys.executable, "-m", "twin.cli", "run", "smoke", "--realtime",
+    scenario = scenario_file(tmp_path, "smoke", LOOSE)
+    process = subprocess.Popen([sys.executable, "-m", "twin.cli", "run", str(scenario), "--realtime",
                                 "--time-limit-s", "60", "--out", str(out), "--quiet"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
