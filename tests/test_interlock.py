@@ -17,7 +17,6 @@ import pytest
 from tests.conftest import scenario_file
 from twin.interlock import EXIT_FAULT, EXIT_SIGINT
 
-
 # Loose lag bounds in these tests: on a loaded CI machine a lag trip could pre-empt the fault
 # under test (the lag bound has a test of its own).
 LOOSE = "\n[realtime]\nmax_lag_periods = 500.0\ndevice_timeout_s = 0.3\n"
@@ -27,7 +26,7 @@ def run_realtime(scenario: Path, out: Path, limit_s: float, timeout: float = 300
                  ) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "twin.cli", "run", str(scenario), "--realtime",
                            "--time-limit-s", str(limit_s), "--out", str(out), "--quiet"],
-                          capture_output=True, text=True, timeout=timeout)
+                          capture_output=True, text=True, timeout=timeout, check=False)
 
 
 def read_run(out: Path) -> tuple[dict, list[dict]]:
@@ -136,7 +135,7 @@ def test_faults_in_simulated_time_trip_deterministically(tmp_path, kind):
         out = tmp_path / name
         result = subprocess.run([sys.executable, "-m", "twin.cli", "run", str(scenario),
                                  "--time-limit-s", "60", "--out", str(out), "--quiet"],
-                                capture_output=True, text=True, timeout=600)
+                                capture_output=True, text=True, timeout=600, check=False)
         assert result.returncode == EXIT_FAULT, result.stderr
         outs.append(out)
     record, events = read_run(outs[0])

@@ -204,7 +204,3 @@ class _FaultyOffloadable(_FaultyModule):
     def compute(self, snapshot: Any) -> Any:
         self.check(self.name)
         return self.module.compute(snapshot)
-
-    @property
-    def stale_updates(self) -> int:
-        return getattr(self.module, "stale_updates", 0)

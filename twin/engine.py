@@ -212,10 +212,6 @@ class Scheduler:
         """The loop's time: simulated seconds, or the due time of the running event."""
         return float(self.env.now) / self.tick_hz
 
-    def wall_s(self) -> float:
-        """Monotonic wall seconds (the clock of the realtime environment)."""
-        return time.monotonic()
-
     def clock_s(self) -> float:
         """What the devices take for now: the loop's time in simulated runs; in wall-clock
         runs, the wall seconds since the run started (0 before), so that the twin advances
@@ -262,7 +258,7 @@ class Scheduler:
                     if lag is not None and lag_bound_s is not None and lag > lag_bound_s:
                         raise Fault(f"{module.name}_lag", f"{module.name} started {lag:.4f} s late "
                                     f"(bound {lag_bound_s:.4f} s)")
-                    with _faults_named(module.name):
+                    with _ModuleFaults(module.name):
                         if offload:
                             update, compute_s = yield from self._on_worker(
                                 module.name, priority, module.compute, module.read(self.now_s()))
@@ -340,7 +336,7 @@ class Scheduler:
         self.timings.setdefault(name, ModuleTiming())
 
         def guarded() -> Generator[Event, Any, None]:
-            with _faults_named(name):
+            with _ModuleFaults(name):
                 yield from body()
 
         self.env.process(guarded())
@@ -419,15 +415,8 @@ class Scheduler:
                                 else running_wall_s)
                 for name, t in sorted(self.timings.items())}
 
-    def elapsed_wall_s(self) -> float:
-        """Wall seconds since the run started (realtime runs)."""
-        if not (self.realtime and self._started):
-            return 0.0
-        assert isinstance(self.env, simpy.rt.RealtimeEnvironment)
-        return time.monotonic() - self.env.real_start
 
-
-class _faults_named:  # noqa: N801 - used as a context manager
+class _ModuleFaults:
     """Turns what a module raises into a :class:`Fault` that names the module: a device that
     did not answer is ``device_timeout``, a device's error ``device_error``, anything else
     ``module_exception``."""

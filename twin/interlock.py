@@ -28,8 +28,9 @@ from __future__ import annotations
 import atexit
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from hardware.interfaces import FieldGenerator
 from twin.events import EventLog

@@ -17,7 +17,13 @@ from typing import Any
 import numpy as np
 
 from analysis.metrics import table_one_metrics
-from hardware.faults import FaultClock, FaultyCamera, FaultyFieldGenerator, FaultyStage, module_fault
+from hardware.faults import (
+    FaultClock,
+    FaultyCamera,
+    FaultyFieldGenerator,
+    FaultyStage,
+    module_fault,
+)
 from hardware.simulated import SimulatedRig
 from scenarios import Scenario, ScenarioError, scenario_sha256
 from scenarios.schema import CALIBRATION_SOURCES
@@ -336,7 +342,7 @@ def _result(scenario: Scenario, seed: int, controller: Controller, rig: Simulate
         "sim_time_s": round(end_s, 6),
         "task_time_s": round(task_time_s, 6),
         "oems": oems,
-        "targets": {"count": int(len(controller.targets_xy)),
+        "targets": {"count": len(controller.targets_xy),
                     "released": int((controller.target_state == 3).sum())},
         "pathfinding": {"queries": controller.state.query_count,
                         "failures": controller.state.query_failures},

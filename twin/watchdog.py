@@ -25,7 +25,6 @@ from typing import Any
 from twin.engine import Deadline, Scheduler
 from twin.interlock import SafetyInterlock
 
-
 _CALLS = itertools.count(1)
 
 

@@ -27,7 +27,6 @@ class KinematicsModule:
     def step(self, now_s: float) -> None:
         self._advance(self.state.movers, self.state.wander.next_index())
         self.show_patterns()
-        return None
 
     @staticmethod
     def warm_up() -> None:

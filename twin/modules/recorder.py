@@ -21,7 +21,7 @@ class Recorder:
     def step(self, now_s: float) -> None:
         state = self.state
         if not state.ready:
-            return None
+            return
         t = round(now_s, 6)
         for i in range(state.movers.n_oems):
             x, y = state.oem_xy[i]
@@ -32,4 +32,3 @@ class Recorder:
             if int(now_s / every) != int((now_s - 1.0 / engine.record_hz) / every):
                 done = sum(not task.active for task in state.tasks)
                 print(f"  t={now_s:7.1f} s  finished {done}/{len(state.tasks)}", file=sys.stderr)
-        return None

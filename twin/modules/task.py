@@ -53,7 +53,6 @@ class TaskModule:
         if not harvest.any_active:
             state.end_s = now_s
             self.scheduler.finish()
-        return None
 
     def _watch_progress(self, i: int, task: OemTask, now_s: float) -> None:
         """Failure rules of :mod:`twin.task`."""
