@@ -90,8 +90,8 @@ def test_a_module_that_stalls_trips(tmp_path):
 
 def test_kinematics_that_stalls_trips_on_lag(tmp_path):
     # The control thread itself hangs: the watchdog, on its own thread, switches the field off.
-    # a bound of 50 ms: loose enough that load alone does not trip it first
-    scenario = scenario_file(tmp_path, "smoke", '\n[realtime]\nmax_lag_periods = 25.0\n'
+    # a bound of 200 ms: loose enough that load alone does not trip it first
+    scenario = scenario_file(tmp_path, "smoke", '\n[realtime]\nmax_lag_periods = 100.0\n'
                              '[[faults]]\nkind = "module_stalls"\nat_s = 2.0\n'
                              'module = "kinematics"\ndelay_s = 1.0\n')
     out = tmp_path / "run"

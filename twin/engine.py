@@ -377,22 +377,22 @@ class Scheduler:
         # runs every module on [0, T).
         limit = _AtTick(self.env, self.ticks(limit_s), 0)
         self.finished.callbacks.append(StopSimulation.callback)
+        thresholds = gc.get_threshold()
         if self.realtime:
+            # A full collection walks every object (the roadmap, the map) and takes tens of
+            # ms, which the 500 Hz loop cannot lose: collect now, before the clock starts, keep
+            # what set-up made out of the collector's way, and collect the oldest generation
+            # only while the modules are paused (stage moves). Young generations still collect
+            # as usual (< 2 ms).
+            gc.collect()
+            gc.freeze()
+            gc.set_threshold(thresholds[0], thresholds[1], 1 << 30)
             self.env.process(self._guard())
             # Workers compute at normal priority even when the control thread runs at SCHED_FIFO.
             self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="oemtwin-module",
                                             initializer=normal_priority)
             assert isinstance(self.env, simpy.rt.RealtimeEnvironment)
-            self.env.sync()
-        thresholds = gc.get_threshold()
-        if self.realtime:
-            # A full collection walks every object (the roadmap, the map) and takes tens of
-            # ms, which the 500 Hz loop cannot lose: collect now, keep what set-up made out
-            # of the collector's way, and collect the oldest generation only while the modules
-            # are paused (stage moves). Young generations still collect as usual (< 2 ms).
-            gc.collect()
-            gc.freeze()
-            gc.set_threshold(thresholds[0], thresholds[1], 1 << 30)
+            self.env.sync()  # the wall clock starts now
         self._started = True
         self.resumed_wall_s = self._paused_since_wall_s = time.monotonic()
         try:

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from analysis.detection import detection_scores, match_detections, summarise
 from analysis.metrics import table_one_metrics
 from hardware.faults import (
     FaultClock,
@@ -75,8 +76,6 @@ class VisionScore:
 
     def __call__(self, now_s: float, observation: Any, loop_xy: np.ndarray, loop_seen: np.ndarray
                  ) -> None:
-        from analysis.detection import detection_scores, match_detections
-
         view = self.rig.oems_in_view(margin_px=0.0)
         truth = [{"x_px": float(p[0]), "y_px": float(p[1]), "theta_rad": float(t)}
                  for p, t in zip(view["px"], view["theta_rad"])]
@@ -94,8 +93,6 @@ class VisionScore:
                 self.hits += 1
 
     def summary(self) -> dict[str, Any]:
-        from analysis.detection import summarise
-
         scores = summarise(self.frames) if self.frames else {}
         return {
             "cycles": len(self.frames),

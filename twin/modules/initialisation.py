@@ -49,6 +49,7 @@ def prepare(state: LoopState, projector: Projector, labeled_map: LabeledMap, oem
     state.pathfinder = PathFinder(labeled_map.clearance_um, resolution, state.clearance_radius_um,
                                   sc.pathfinding.roadmap_milestones, sc.pathfinding.connect_neighbours,
                                   stream(seed, STREAM_ROADMAP))
+    state.pathfinder.warm_up()  # prepare runs off the 500 Hz loop; the queries will not
     dropoff = Box.around(sc.areas.dropoff.center_mm, sc.areas.dropoff.size_mm)
     parking = Box.around(sc.areas.parking.center_mm, sc.areas.parking.size_mm)
     slots = parking_slots(parking, sc.areas.parking.slot_spacing_um, state.clearance_radius_um)

@@ -303,6 +303,14 @@ class PathFinder:
                                        self._grid_rows, np.ascontiguousarray(discs.xy_um, float),
                                        reach, self._stamp)
 
+    def warm_up(self) -> None:
+        """Compile (or load) every kernel of a query now, with a throw-away disc: a first call
+        on a worker would hold the GIL while numba compiles. No state changes."""
+        disc = Discs(self.node_xy[:1].copy(), np.array([1.0]))
+        self.blocked_edge_ids(disc)
+        if len(self.node_xy) > 1:
+            self.segment_clear(self.node_xy[0], self.node_xy[1], disc)
+
     def blocked_edges(self, discs: Discs) -> np.ndarray:
         """Bool mask of roadmap edges that the discs (inflated by the OEM radius) block."""
         mask = np.zeros(len(self.edges), bool)
