@@ -96,7 +96,8 @@ def test_kinematics_that_stalls_trips_on_lag(tmp_path):
                              'module = "kinematics"\ndelay_s = 1.0\n')
     out = tmp_path / "run"
     record = assert_tripped(out, run_realtime(scenario, out, 10), "kinematics_lag")
-    assert 2.0 <= record["aborted"]["at_s"] < 2.1  # tripped while the step still hung
+    # tripped once the bound had passed, while the 1 s step still hung
+    assert 2.15 <= record["aborted"]["at_s"] < 2.5
 
 
 def test_camera_that_stops_trips_on_the_frame_gap(tmp_path):

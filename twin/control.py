@@ -130,22 +130,27 @@ class Controller:
         self.stage_planning = StagePlanning(state, s, self.interlock, self.devices.projector,
                                             self.devices.pose_sensor, self.vision, self.module_fault)
         s.add_process("stage_planning", self.stage_planning.process)
-        if s.realtime and self.vision is not None:
-            stitcher = self.vision.stitcher
-            self.stage_planning.on_move = lambda axis: s.prefetch(lambda: stitcher.prepare(axis))
         if s.realtime:
-            rt = self.scenario.realtime
-            s.add(FieldReadback(self.interlock), rt.field_check_hz, runs_during_stage_motion=True)
-            vision = self.perception if isinstance(self.perception, VisionPerceptionModule) else None
-            self.watchdog = Watchdog(
-                s, self.interlock, rt.watchdog_hz, rt.max_lag_periods / sc.kinematics.rate_hz,
-                vision.frame_gap_s if vision else None,
-                (lambda: vision.last_new_frame_wall_s) if vision else None)
-        if s.realtime and self.vision is not None and self.scenario.realtime.perception_process:
-            self.vision.analyse_in_a_process()
+            self._attach_realtime()
         self.interlock.arm()
         if not s.paused:
             self.interlock.switch_on("start")
+
+    def _attach_realtime(self) -> None:
+        """Wall-clock runs: the field read-back, the watchdog and, with vision, perception's
+        child process and the stitching grid prepared during each stage move."""
+        s, rt = self.scheduler, self.scenario.realtime
+        s.add(FieldReadback(self.interlock), rt.field_check_hz, runs_during_stage_motion=True)
+        vision = self.perception if isinstance(self.perception, VisionPerceptionModule) else None
+        self.watchdog = Watchdog(
+            s, self.interlock, rt.watchdog_hz, s.max_lag_s["kinematics"],
+            vision.frame_gap_s if vision else None,
+            (lambda: vision.last_new_frame_wall_s) if vision else None)
+        if self.vision is not None:
+            stitcher = self.vision.stitcher
+            self.stage_planning.on_move = lambda axis: s.prefetch(lambda: stitcher.prepare(axis))
+            if rt.perception_process:
+                self.vision.analyse_in_a_process()
 
     def close(self) -> None:
         """Release what the run started beside the scheduler (the perception process)."""
