@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -87,6 +88,18 @@ class Projector(ABC):
     def show_image(self, mask: np.ndarray) -> None:
         """Show a binary image of the whole DMD: bool (height, width), True lit (calibration,
         III-C3); it replaces any patterns until the next ``show_patterns_px``."""
+
+
+@runtime_checkable
+class PatternSequenceProjector(Protocol):
+    """A projector that takes a run of pattern sets at once, each shown at its own time: the
+    simulated rig in simulated time, where the loop batches its 500 Hz ticks."""
+
+    def show_pattern_sequence_px(self, times_s: np.ndarray, counts: np.ndarray, uv_px: np.ndarray,
+                                 theta_rad: np.ndarray, radius_px: float) -> None:
+        """Pattern set k (``counts[k]`` consecutive rows of ``uv_px`` and ``theta_rad``) is
+        shown at ``times_s[k]`` (s, the rig's clock, ascending), as ``show_patterns_px``
+        would show it then."""
 
 
 class CalibrationFilter(ABC):

@@ -179,22 +179,34 @@ class SimProjector(Projector):
 
     def show_patterns_px(self, uv_px: np.ndarray, theta_rad: np.ndarray, radius_px: float) -> None:
         uv_px = np.asarray(uv_px, float)
+        count = len(uv_px) if uv_px.ndim == 2 else -1
+        self.show_pattern_sequence_px(np.array([self._clock_s()]), np.array([count]), uv_px,
+                                      theta_rad, radius_px)
+
+    def show_pattern_sequence_px(self, times_s: np.ndarray, counts: np.ndarray, uv_px: np.ndarray,
+                                 theta_rad: np.ndarray, radius_px: float) -> None:
+        uv_px = np.asarray(uv_px, float)
         theta_rad = np.asarray(theta_rad, float)
+        counts = np.asarray(counts, np.int64)
         if uv_px.ndim != 2 or uv_px.shape[1] != 2 or theta_rad.shape != (len(uv_px),):
             raise ValueError(f"patterns need uv (n, 2) and theta (n,), got {uv_px.shape} and "
                              f"{theta_rad.shape}")
         if not radius_px >= 0:
             raise ValueError(f"pattern radius must not be negative (got {radius_px} px)")
+        if counts.shape != np.shape(times_s) or np.any(counts < 0) or counts.sum() != len(uv_px):
+            raise ValueError(f"a pattern sequence needs one time and one count per set, counts "
+                             f"summing to the {len(uv_px)} patterns")
         o = self._optics
-        theta = np.asarray(theta_rad, float).reshape(-1) + o.projector.rotation_rad + o.camera.rotation_rad
+        theta = theta_rad + o.projector.rotation_rad + o.camera.rotation_rad
         radius_um = radius_px * float(o.projector.um_per_px.mean()) * o.projector.mean_scale
         with self._lock:
-            self._world.advance_to(self._clock_s())
             if self.image is not None:
                 self.image = None
                 self.image_version += 1
+            # The stage rests while patterns show (kinematics pauses during moves): one axis.
             xy = o.projector.dmd_to_device_um(uv_px, o.axis_um(), o.camera.rotation_rad)
-            self._world.show_patterns(xy, theta, radius_um)
+            self._world.show_pattern_sequence(np.asarray(times_s, float), counts, xy, theta,
+                                              radius_um)
 
 
 class SimCalibrationFilter(CalibrationFilter):

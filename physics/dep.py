@@ -250,6 +250,16 @@ class DepWorld:
         self.patterns_theta_rad = np.asarray(theta_rad, float).reshape(-1).copy()
         self.patterns_radius_um = float(radius_um)
 
+    def show_pattern_sequence(self, times_s: np.ndarray, counts: np.ndarray, xy_um: np.ndarray,
+                              theta_rad: np.ndarray, radius_um: float) -> None:
+        """Pattern set k (``counts[k]`` consecutive rows) from ``times_s[k]`` on: the physics
+        integrates up to each set's time under the one before."""
+        start = 0
+        for t_s, count in zip(times_s, counts):
+            self.advance_to(float(t_s))
+            self.show_patterns(xy_um[start:start + count], theta_rad[start:start + count], radius_um)
+            start += count
+
     def set_field(self, on: bool) -> None:
         self.field_on = bool(on)
 

@@ -12,8 +12,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import cv2
 import numpy as np
+from numba import njit
 
 from physics.device_map import DeviceMap, KeepOut
 
@@ -35,38 +38,87 @@ class KinematicWorld:
 
     def show_patterns(self, xy_um: np.ndarray, theta_rad: np.ndarray, radius_um: float) -> None:
         """Project light patterns (device frame); each captures the OEM under it."""
-        self.patterns_xy_um = np.asarray(xy_um, float).reshape(-1, 2)
-        self.patterns_theta_rad = np.asarray(theta_rad, float).reshape(-1)
+        xy = np.asarray(xy_um, float).reshape(-1, 2)
+        self.show_pattern_sequence(np.zeros(1), np.array([len(xy)]), xy, theta_rad, radius_um)
+
+    def show_pattern_sequence(self, times_s: np.ndarray, counts: np.ndarray, xy_um: np.ndarray,
+                              theta_rad: np.ndarray, radius_um: float) -> None:
+        """Pattern sets shown one after another (set k: ``counts[k]`` consecutive rows); the
+        times do not matter here, as nothing moves between shows."""
+        xy = np.ascontiguousarray(xy_um, float).reshape(-1, 2)
+        theta = np.ascontiguousarray(theta_rad, float).reshape(-1)
+        counts = np.asarray(counts, np.int64)
+        if self.field_on and len(self.oem_xy_um):
+            _capture_sequence(counts, xy, theta, float(radius_um), self.oem_xy_um,
+                              self.oem_theta_rad, self.travelled_um)
+        last = len(xy) - int(counts[-1]) if len(counts) else len(xy)
+        self.patterns_xy_um = xy[last:].copy()
+        self.patterns_theta_rad = theta[last:].copy()
         self.patterns_radius_um = float(radius_um)
-        if not self.field_on or len(self.patterns_xy_um) == 0 or len(self.oem_xy_um) == 0:
-            return
-        delta = self.oem_xy_um[:, None, :] - self.patterns_xy_um[None, :, :]
-        gaps = np.sqrt((delta**2).sum(axis=2))
-        nearest_oem = gaps.argmin(axis=0)
-        held = gaps[nearest_oem, np.arange(len(nearest_oem))] <= self.patterns_radius_um
-        if len(np.unique(nearest_oem[held])) == int(held.sum()):
-            # The common case: every pattern holds a distinct OEM.
-            oems = nearest_oem[held]
-            step = self.patterns_xy_um[held] - self.oem_xy_um[oems]
-            self.travelled_um[oems] += np.sqrt((step**2).sum(axis=1))
-            self.oem_xy_um[oems] = self.patterns_xy_um[held]
-            self.oem_theta_rad[oems] = self.patterns_theta_rad[held]
-            return
-        # Contested OEMs: the closest pattern wins, each OEM follows one pattern.
-        for p in np.argsort(gaps.min(axis=0), kind="stable"):
-            oem = int(np.argmin(gaps[:, p]))
-            if gaps[oem, p] <= self.patterns_radius_um:
-                step = self.patterns_xy_um[p] - self.oem_xy_um[oem]
-                self.travelled_um[oem] += float(np.hypot(step[0], step[1]))
-                self.oem_xy_um[oem] = self.patterns_xy_um[p]
-                self.oem_theta_rad[oem] = self.patterns_theta_rad[p]
-                gaps[oem, :] = np.inf
 
     def set_field(self, on: bool) -> None:
         self.field_on = bool(on)
 
     def advance_to(self, t_s: float) -> None:
         """Nothing to integrate: OEMs move only when a pattern is shown."""
+
+
+@njit(cache=True)
+def _capture_sequence(counts: np.ndarray, xy: np.ndarray, theta: np.ndarray, radius: float,
+                      oem_xy: np.ndarray, oem_theta: np.ndarray, travelled: np.ndarray) -> None:
+    start = 0
+    for count in counts:
+        if count > 0:
+            _capture(xy[start:start + count], theta[start:start + count], radius, oem_xy,
+                     oem_theta, travelled)
+        start += count
+
+
+@njit(cache=True)
+def _capture(pattern_xy: np.ndarray, pattern_theta: np.ndarray, radius: float, oem_xy: np.ndarray,
+             oem_theta: np.ndarray, travelled: np.ndarray) -> None:
+    """Each pattern captures the OEM nearest to it within ``radius`` (it jumps to the
+    pattern); when two patterns reach for one OEM, the closest pattern wins and each OEM
+    follows one pattern."""
+    n, c = oem_xy.shape[0], pattern_xy.shape[0]
+    gaps = np.empty((n, c))
+    for i in range(n):
+        for p in range(c):
+            dx, dy = oem_xy[i, 0] - pattern_xy[p, 0], oem_xy[i, 1] - pattern_xy[p, 1]
+            gaps[i, p] = math.sqrt(dx * dx + dy * dy)
+    nearest = np.empty(c, np.int64)
+    nearest_gap = np.empty(c)
+    taken = np.zeros(n, np.bool_)
+    distinct = True
+    for p in range(c):
+        best = 0
+        for i in range(1, n):
+            if gaps[i, p] < gaps[best, p]:
+                best = i
+        nearest[p], nearest_gap[p] = best, gaps[best, p]
+        if nearest_gap[p] <= radius:
+            distinct = distinct and not taken[best]
+            taken[best] = True
+    if distinct:  # the common case: every pattern holds a distinct OEM
+        for p in range(c):
+            if nearest_gap[p] <= radius:
+                oem = nearest[p]
+                sx, sy = pattern_xy[p, 0] - oem_xy[oem, 0], pattern_xy[p, 1] - oem_xy[oem, 1]
+                travelled[oem] += math.sqrt(sx * sx + sy * sy)
+                oem_xy[oem, 0], oem_xy[oem, 1] = pattern_xy[p, 0], pattern_xy[p, 1]
+                oem_theta[oem] = pattern_theta[p]
+        return
+    for p in np.argsort(nearest_gap, kind="mergesort"):
+        oem = 0
+        for i in range(1, n):
+            if gaps[i, p] < gaps[oem, p]:
+                oem = i
+        if gaps[oem, p] <= radius:
+            sx, sy = pattern_xy[p, 0] - oem_xy[oem, 0], pattern_xy[p, 1] - oem_xy[oem, 1]
+            travelled[oem] += math.hypot(sx, sy)
+            oem_xy[oem, 0], oem_xy[oem, 1] = pattern_xy[p, 0], pattern_xy[p, 1]
+            oem_theta[oem] = pattern_theta[p]
+            gaps[oem, :] = np.inf
 
 
 def place_discs(

@@ -15,12 +15,16 @@ is ready; every other module, kinematics first, runs on the control thread and
 never waits for a worker. A module still computing at its next due tick misses
 that start (counted, never queued). In simulated time the same module computes
 inline and its update applies after its configured latency: the simulated
-clock's model of the worker.
+clock's model of the worker; and a :class:`BatchedModule` (kinematics) runs
+all its steps up to the next other event in one call, which gives the same
+state as one call a tick (the 500 Hz loop's Python overhead is most of a
+simulated run's cost otherwise).
 """
 
 from __future__ import annotations
 
 import gc
+import math
 import os
 import time
 from array import array
@@ -75,6 +79,24 @@ class OffloadableModule(Protocol):
     def compute(self, snapshot: Any) -> Update | None: ...
 
 
+@runtime_checkable
+class BatchedModule(Protocol):
+    """A module whose consecutive steps may run as one call in simulated time.
+
+    ``step_ticks(now_s, count, period_s)`` does exactly what ``count`` calls of
+    ``step`` at ``now_s``, ``now_s + period_s``, ... would do, and returns no
+    update. The scheduler batches only steps between which no other event is
+    due, so nothing else could have read or written the state in between; in
+    wall-clock time every step runs at its own tick.
+    """
+
+    name: str
+
+    def step(self, now_s: float) -> None: ...
+
+    def step_ticks(self, now_s: float, count: int, period_s: float) -> None: ...
+
+
 class RunStopped(Exception):
     """Raised inside the run to end it: the watchdog or a signal asked it to stop."""
 
@@ -111,11 +133,12 @@ class ModuleTiming:
     lags_s: array = field(default_factory=lambda: array("d"))
     computes_s: array = field(default_factory=lambda: array("d"))
 
-    def record(self, lag_s: float | None, compute_s: float, now_s: float) -> None:
-        """One start at loop time ``now_s``; ``lag_s`` None in simulated time (where starts
-        are never late)."""
-        self.calls += 1
+    def record(self, lag_s: float | None, compute_s: float, now_s: float, steps: int = 1) -> None:
+        """One start at loop time ``now_s`` (``steps`` batched steps, their mean compute
+        time sampled once); ``lag_s`` None in simulated time (where starts are never late)."""
+        self.calls += steps
         self.wall_s += compute_s
+        compute_s /= steps
         if lag_s is not None:
             if not self.lags_s or lag_s > max(self._max_lag_s, 0.0):
                 self._max_lag_s, self.max_lag_at_s = lag_s, now_s
@@ -247,6 +270,7 @@ class Scheduler:
         if runs_during_stage_motion:
             self.unpaused_modules.add(module.name)
         offload = self.realtime and isinstance(module, OffloadableModule)
+        batched = not self.realtime and isinstance(module, BatchedModule)
         beats = self.realtime and module.name == "kinematics"
         lag_bound_s = self.max_lag_s.get(module.name)
 
@@ -259,14 +283,22 @@ class Scheduler:
                         raise Fault(f"{module.name}_lag", f"{module.name} started {lag:.4f} s late "
                                     f"(bound {lag_bound_s:.4f} s)")
                     with _ModuleFaults(module.name):
+                        steps = 1
                         if offload:
                             update, compute_s = yield from self._on_worker(
                                 module.name, priority, module.compute, module.read(self.now_s()))
+                        elif batched:
+                            steps = self._quiet_steps(period)
+                            started = time.perf_counter()
+                            module.step_ticks(self.now_s(), steps, period / self.tick_hz)
+                            compute_s = time.perf_counter() - started
+                            update = None
+                            k += steps - 1
                         else:
                             started = time.perf_counter()
                             update = module.step(self.now_s())
                             compute_s = time.perf_counter() - started
-                        timing.record(lag, compute_s, self.now_s())
+                        timing.record(lag, compute_s, self.now_s(), steps)
                         if beats:
                             self._kinematics_beat_wall_s = time.monotonic()
                         if update is not None:
@@ -283,6 +315,15 @@ class Scheduler:
                 yield _AtTick(self.env, delay, priority)
 
         self.env.process(process())
+
+    def _quiet_steps(self, period: int) -> int:
+        """How many steps of a module of ``period`` ticks, from now on, come before any other
+        scheduled event (at least the one due now)."""
+        next_event = self.env.peek()
+        now = int(self.env.now)
+        if next_event <= now:
+            return 1
+        return max(1, math.ceil((next_event - now) / period))
 
     def _on_worker(self, name: str, priority: int, work: Callable[[Any], Any], argument: Any
                    ) -> Generator[Event, Any, tuple[Any, float]]:

@@ -104,11 +104,14 @@ class WanderDraws:
         self.block = np.zeros((n_rows, WANDER_BLOCK_TICKS, 3))
         self.index = WANDER_BLOCK_TICKS
 
-    def next_index(self) -> int:
+    def take(self, count: int) -> tuple[int, int]:
+        """(index in ``block`` of the next tick's draws, how many consecutive ticks from there,
+        at most ``count``, the block still holds); refills a spent block first."""
         if self.index >= WANDER_BLOCK_TICKS:
             for k, generator in enumerate(self._generators):
                 self.block[self._first + k] = generator.uniform(-1.0, 1.0, (WANDER_BLOCK_TICKS, 3))
             self.index = 0
-        index = self.index
-        self.index += 1
-        return index
+        first = self.index
+        taken = min(count, WANDER_BLOCK_TICKS - first)
+        self.index += taken
+        return first, taken

@@ -286,3 +286,24 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
         w1 = min(max(omega[i] + alpha * dt, -omega_max[i]), omega_max[i])
         theta[i] = _wrap(theta[i] + 0.5 * (omega[i] + w1) * dt)
         omega[i] = w1
+
+
+@njit(cache=True, nogil=True)
+def kinematics_ticks(count, dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max,
+                     radius, kind, enabled, bounded, box, allow_reverse, paths, path_len,
+                     path_node, path_radius, clear_map, res, wander_draws, first_draw,
+                     wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2, travelled,
+                     pos_out, theta_out):
+    """``count`` consecutive :func:`kinematics_step` ticks (draws ``first_draw`` onward), in
+    place; after tick t the first ``len(pos_out[t])`` objects' poses go to ``pos_out[t]`` and
+    ``theta_out[t]``. One call for a run of ticks saves the 500 Hz loop's per-call overhead."""
+    n_out = pos_out.shape[1]
+    for t in range(count):
+        kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius,
+                        kind, enabled, bounded, box, allow_reverse, paths, path_len, path_node,
+                        path_radius, clear_map, res, wander_draws, first_draw + t, wander_rate_rad,
+                        wander_rate_um_s2, wander_strength_um_s2, travelled)
+        for i in range(n_out):
+            pos_out[t, i, 0] = pos[i, 0]
+            pos_out[t, i, 1] = pos[i, 1]
+            theta_out[t, i] = theta[i]

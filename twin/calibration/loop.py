@@ -101,11 +101,13 @@ class LoopCalibration:
                                          self.dist_coeffs)
         return projected.reshape(-1, 2)
 
-    def map_to_dmd_px(self, xy_um: np.ndarray, axis_um: np.ndarray) -> np.ndarray:
-        """Map points (n, 2) to the DMD pixels that light them."""
+    def map_to_dmd_px(self, xy_um: np.ndarray, axis_um: np.ndarray,
+                      groups: np.ndarray | None = None) -> np.ndarray:
+        """Map points (n, 2) to the DMD pixels that light them (``groups``: the row counts of
+        the ticks that the points belong to, when several ticks are mapped at once)."""
         undistorted = (np.asarray(xy_um, float).reshape(-1, 2) - np.asarray(axis_um, float)
                        ) / self.pixel_size_um + self.principal_px
-        return self.projector.camera_px_to_dmd(undistorted)
+        return self.projector.camera_px_to_dmd(undistorted, groups)
 
     def dmd_frame(self) -> tuple[float, float]:
         """(rotation rad of the DMD's u axis on the map, um on the map per DMD pixel)."""

@@ -8,7 +8,35 @@ import numpy as np
 def terms(x: np.ndarray, y: np.ndarray, degree: int) -> np.ndarray:
     """The monomials x^(d-j) y^j for d = 0..degree, j = 0..d, stacked on a last axis."""
     x, y = np.asarray(x, float), np.asarray(y, float)
-    return np.stack([x ** (d - j) * y**j for d in range(degree + 1) for j in range(d + 1)], axis=-1)
+    # Each power once (the same operations as x ** (d - j) * y ** j term by term, fewer calls).
+    xs = np.stack([x**k for k in range(degree + 1)], axis=-1)
+    ys = np.stack([y**k for k in range(degree + 1)], axis=-1)
+    x_power, y_power = _exponents(degree)
+    # C order: a product with it must round as the term-by-term stack's did.
+    return np.ascontiguousarray(xs[..., x_power] * ys[..., y_power])
+
+
+def _exponents(degree: int) -> tuple[list[int], list[int]]:
+    pairs = [(d - j, j) for d in range(degree + 1) for j in range(d + 1)]
+    return [a for a, _ in pairs], [b for _, b in pairs]
+
+
+def evaluate(coefficients: np.ndarray, x: np.ndarray, y: np.ndarray, degree: int,
+             groups: np.ndarray | None = None) -> np.ndarray:
+    """The polynomials (terms, k) at the points (n,) -> (n, k). ``groups``: row counts of
+    consecutive sets of points, each multiplied on its own. BLAS rounds a product's rows
+    differently with how many rows it multiplies at once, and a run's results must not depend
+    on how many of its ticks were computed together."""
+    monomials = terms(x, y, degree)
+    if groups is None:
+        return monomials @ coefficients
+    out = np.empty((len(monomials), coefficients.shape[1]))
+    start = 0
+    for count in groups:
+        if count:
+            out[start:start + count] = monomials[start:start + count] @ coefficients
+            start += count
+    return out
 
 
 def count(degree: int) -> int:

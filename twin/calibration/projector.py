@@ -47,9 +47,10 @@ class ProjectorMapping:
         x, y = self._dmd_normal(uv_px)
         return polynomial.terms(x, y, _FORWARD_DEGREE) @ self.forward
 
-    def camera_px_to_dmd(self, px: np.ndarray) -> np.ndarray:
+    def camera_px_to_dmd(self, px: np.ndarray, groups: np.ndarray | None = None) -> np.ndarray:
+        """Undistorted camera px (n, 2) to DMD px; ``groups`` as in :func:`polynomial.evaluate`."""
         n = (np.asarray(px, float).reshape(-1, 2) - self.camera_centre_px) / self.camera_half_px
-        return polynomial.terms(n[:, 0], n[:, 1], _INVERSE_DEGREE) @ self.inverse
+        return polynomial.evaluate(self.inverse, n[:, 0], n[:, 1], _INVERSE_DEGREE, groups)
 
     def linear_at_centre(self) -> np.ndarray:
         """d(camera px) / d(DMD px) at the DMD's centre (2 x 2)."""
