@@ -42,7 +42,10 @@ ROTATE_FIRST_TOLERANCE_RAD = 0.05
 
 @njit(cache=True, nogil=True)
 def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+    shifted = angle + math.pi
+    if 0.0 <= shifted < 2.0 * math.pi:  # the usual case; exactly what % gives, without fmod
+        return shifted - math.pi
+    return shifted % (2.0 * math.pi) - math.pi
 
 
 @njit(cache=True, nogil=True)
@@ -114,6 +117,16 @@ def _clamp2(x: float, y: float, limit: float) -> tuple[float, float]:
 
 
 @njit(cache=True, nogil=True)
+def _clamp2_norm(x: float, y: float, limit: float) -> tuple[float, float, float]:
+    """:func:`_clamp2` and the hypot of what it returns (computed once when it is unchanged)."""
+    norm = math.hypot(x, y)
+    if norm > limit and norm > 0.0:
+        x, y = x * limit / norm, y * limit / norm
+        return x, y, math.hypot(x, y)
+    return x, y, norm
+
+
+@njit(cache=True, nogil=True)
 def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, res, bounded, box,
                 dx, dy, length) -> bool:
     px, py = pos[i, 0], pos[i, 1]
@@ -122,6 +135,37 @@ def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, re
     if not static_capsule_clear(clear_map, res, px, py, dx, dy, length, radius[i]):
         return False
     return _dynamic_capsule_clear(i, pos, radius, stop_um, neighbours, n_neighbours, dx, dy, length)
+
+
+@njit(cache=True, nogil=True)
+def _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um):
+    """A uniform grid over the objects for the neighbour search, as sorted cell keys.
+
+    A cell is as wide as the farthest that one object's look-ahead test can reach to another
+    (reach + radius + stopping distance), plus one tick's travel (objects before i have moved
+    this tick when i is tested): every object that the test can accept lies in one of the
+    3 x 3 cells around i, so searching them finds exactly the neighbours that testing all
+    pairs finds, in O(n log n) instead of O(n^2).
+    Returns (x0, y0, cell um, columns, keys sorted (n,), order (n,): object of each key).
+    """
+    n = pos.shape[0]
+    reach, extent, travel = 0.0, 0.0, 0.0
+    x0, y0, x1 = math.inf, math.inf, -math.inf
+    for j in range(n):
+        reach = max(reach, s_max[j] * s_max[j] / (2.0 * a_max[j]) + s_max[j] * dt + 2.0 * radius[j])
+        extent = max(extent, radius[j] + stop_um[j])
+        travel = max(travel, s_max[j] * dt)
+        x0, y0, x1 = min(x0, pos[j, 0]), min(y0, pos[j, 1]), max(x1, pos[j, 0])
+    cell = max(reach + extent + travel, 1e-6) * (1.0 + 1e-9) + 1e-9
+    # Margins of two cells, so that keys of neighbouring cells never wrap into another row.
+    x0, y0 = x0 - 2.0 * cell, y0 - 2.0 * cell
+    columns = int((x1 - x0) / cell) + 4
+    keys = np.empty(n, np.int64)
+    for j in range(n):
+        keys[j] = (int(math.floor((pos[j, 1] - y0) / cell)) * columns
+                   + int(math.floor((pos[j, 0] - x0) / cell)))
+    order = np.argsort(keys, kind="mergesort")
+    return x0, y0, cell, columns, keys[order], order
 
 
 @njit(cache=True, nogil=True)
@@ -141,9 +185,13 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
     n = pos.shape[0]
     neighbours = np.empty(n, np.int64)
     stop_um = np.empty(n)
+    speed_um_s = np.empty(n)
     for j in range(n):
         speed = math.hypot(vel[j, 0], vel[j, 1])
+        speed_um_s[j] = speed
         stop_um[j] = speed * speed / (2.0 * a_max[j]) + speed * dt
+    grid_x0, grid_y0, cell_um, columns, keys, order = _neighbour_grid(dt, pos, radius, a_max, s_max,
+                                                                      stop_um)
     for i in range(n):
         if not enabled[i] or (bounded[i] and not _inside_box(box, pos[i, 0], pos[i, 1])):
             vel[i, 0] = vel[i, 1] = 0.0
@@ -152,7 +200,7 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
             continue
         px, py = pos[i, 0], pos[i, 1]
         v0x, v0y = vel[i, 0], vel[i, 1]
-        speed0 = math.hypot(v0x, v0y)
+        speed0 = speed_um_s[i]  # vel[i] is unchanged until i's own update below
         amax = a_max[i]
         # ---- desired acceleration ----
         goal_distance = math.inf
@@ -197,13 +245,20 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
         # ---- neighbours that the look-ahead could reach ----
         reach_max = s_max[i] * s_max[i] / (2.0 * amax) + s_max[i] * dt + 2.0 * radius[i]
         count = 0
-        for j in range(n):
-            if j != i:
-                lim = reach_max + radius[j] + stop_um[j]
-                ox, oy = pos[j, 0] - px, pos[j, 1] - py
-                if abs(ox) < lim and abs(oy) < lim:
-                    neighbours[count] = j
-                    count += 1
+        col = int(math.floor((px - grid_x0) / cell_um))
+        row = int(math.floor((py - grid_y0) / cell_um))
+        for r in range(row - 1, row + 2):
+            # the objects of cells (r, col - 1 .. col + 1): one run of the sorted keys
+            first = np.searchsorted(keys, r * columns + col - 1)
+            last = np.searchsorted(keys, r * columns + col + 2)
+            for q in range(first, last):
+                j = order[q]
+                if j != i:
+                    lim = reach_max + radius[j] + stop_um[j]
+                    ox, oy = pos[j, 0] - px, pos[j, 1] - py
+                    if abs(ox) < lim and abs(oy) < lim:
+                        neighbours[count] = j
+                        count += 1
         # ---- rotate before moving when at rest (III-H) ----
         ax, ay = adx, ady
         desired_theta = theta[i]
@@ -222,8 +277,7 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
                 ax, ay = 0.0, 0.0
                 held = True
         # ---- obstacle-avoidance on the candidate velocity ----
-        v1x, v1y = _clamp2(v0x + ax * dt, v0y + ay * dt, s_max[i])
-        speed1 = math.hypot(v1x, v1y)
+        v1x, v1y, speed1 = _clamp2_norm(v0x + ax * dt, v0y + ay * dt, s_max[i])
         if speed1 > 0.0:
             look = speed1 * speed1 / (2.0 * amax) + speed1 * dt + 0.05 * radius[i]
             dx, dy = v1x / speed1, v1y / speed1

@@ -165,6 +165,31 @@ def _astar(xy, indptr, indices, weights, edge_ids, edge_ok, start_nodes, start_c
     return out
 
 
+@njit(cache=True, nogil=True)
+def _state_valid(clearance_um, resolution_um, threshold_um, x, y) -> bool:
+    col, row = int(x / resolution_um), int(y / resolution_um)
+    return (0 <= row < clearance_um.shape[0] and 0 <= col < clearance_um.shape[1]
+            and clearance_um[row, col] >= threshold_um)
+
+
+@njit(cache=True, nogil=True)
+def _motion_valid(clearance_um, resolution_um, threshold_um, longest_segment_um, x1, y1, x2,
+                  y2) -> bool:
+    """OMPL's DiscreteMotionValidator on a 2-D real vector space, to the bit: the end state,
+    then the states at j / n of the way for j = 1 .. n - 1, n = ceil(distance / longest
+    valid segment) (its bisection order only decides which invalid state it finds first)."""
+    if not _state_valid(clearance_um, resolution_um, threshold_um, x2, y2):
+        return False
+    dx, dy = x1 - x2, y1 - y2
+    segments = int(math.ceil(math.sqrt(dx * dx + dy * dy) / longest_segment_um))
+    for j in range(1, segments):
+        t = float(j) / float(segments)
+        if not _state_valid(clearance_um, resolution_um, threshold_um, x1 + (x2 - x1) * t,
+                            y1 + (y2 - y1) * t):
+            return False
+    return True
+
+
 @dataclass(frozen=True)
 class Discs:
     """Moving obstacles seen by the planner: centres (um) and radii (um)."""
@@ -194,8 +219,7 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
     threshold = radius_um + 0.5 * step_um + resolution_um
 
     def valid(state) -> bool:  # noqa: ANN001 - an OMPL state
-        col, row = int(state[0] / resolution_um), int(state[1] / resolution_um)
-        return bool(0 <= row < rows and 0 <= col < cols and clearance_um[row, col] >= threshold)
+        return _state_valid(clearance_um, resolution_um, threshold, state[0], state[1])
 
     space = ob.RealVectorStateSpace(2)
     bounds = ob.RealVectorBounds(2)
@@ -240,6 +264,19 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
         return sampler
 
     info.setValidStateSamplerAllocator(allocate)
+    space.setup()
+    longest_segment_um = space.getLongestValidSegmentLength()
+
+    class GridMotionValidator(ob.MotionValidator):
+        """OMPL's discrete motion check in one compiled call: a Python state-validity
+        callback per checked state cost millions of calls a roadmap."""
+
+        def checkMotion(self, s1, s2) -> bool:  # noqa: ANN001, N802 - OMPL's names
+            return _motion_valid(clearance_um, resolution_um, threshold, longest_segment_um,
+                                 s1[0], s1[1], s2[0], s2[1])
+
+    motion_validator = GridMotionValidator(info)
+    info.setMotionValidator(motion_validator)
     planner = og.PRMstar(info)
     setup.setPlanner(planner)
     setup.setup()
@@ -254,7 +291,7 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
         xy[v] = state[0], state[1]
         edges.extend((v, int(w)) for w in data.getEdges(v) if w > v)
     # Release OMPL objects now, inside this scope, so none outlive the interpreter.
-    del data, planner, setup, info, samplers, space, bounds
+    del data, planner, setup, info, samplers, space, bounds, motion_validator
     return xy, np.asarray(edges, np.int64).reshape(-1, 2)
 
 
@@ -350,10 +387,10 @@ class PathFinder:
         return nodes[keep].astype(np.int64), distances[keep].astype(float)
 
     def plan(self, start_um: np.ndarray, goal_um: np.ndarray, discs: Discs,
-             blocked: np.ndarray | None = None) -> np.ndarray | None:
+             open_edges: np.ndarray | None = None) -> np.ndarray | None:
         """A collision-free polyline (k, 2) um from start to goal, or None if none was found.
 
-        ``blocked`` is a precomputed :meth:`blocked_edges` mask for ``discs``.
+        ``open_edges``: the precomputed negation of the :meth:`blocked_edges` mask for ``discs``.
         """
         start = np.asarray(start_um, float)
         goal = np.asarray(goal_um, float)
@@ -365,8 +402,8 @@ class PathFinder:
             return None
         if self.segment_clear(start, goal, discs, self._start_radius(start)):
             return np.stack([start, goal])
-        if blocked is None:
-            blocked = self.blocked_edges(discs)
+        if open_edges is None:
+            open_edges = ~self.blocked_edges(discs)
         start_nodes, start_costs = self._links(start, discs, is_start=True)
         goal_nodes, goal_costs = self._links(goal, discs, is_start=False)
         if len(start_nodes) == 0:
@@ -376,7 +413,7 @@ class PathFinder:
             self.last_failure = "goal"
             return None
         nodes = _astar(self.node_xy, self._indptr, self._indices, self._weights, self._edge_ids,
-                       ~blocked, start_nodes, start_costs, goal_nodes, goal_costs, goal)
+                       open_edges, start_nodes, start_costs, goal_nodes, goal_costs, goal)
         if len(nodes) == 0:
             self.last_failure = "graph"
             return None
