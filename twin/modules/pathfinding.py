@@ -53,16 +53,18 @@ class PathfindingModule:
         oem_count = np.zeros(len(blocked_moving), np.int64)
         for ids in blocked_by_oem:
             oem_count[ids] += 1
+        # Open for OEM i: blocked by no moving obstacle and by no OEM but i itself.
+        open_all = ~(blocked_moving | (oem_count > 0))
         plans: dict[int, np.ndarray | None] = {}
         failures: dict[int, str | None] = {}
         for i, (destination, phase) in snapshot.goals.items():
             others = [k for k in range(n_oems) if k != i]
             discs = Discs(np.vstack([moving.xy_um, oem_xy[others]]),
                           np.concatenate([moving.radius_um, np.full(len(others), radius)]))
-            own = np.zeros(len(blocked_moving), np.int64)
-            own[blocked_by_oem[i]] = 1
-            blocked = blocked_moving | (oem_count - own > 0)
-            plans[i] = pathfinder.plan(oem_xy[i], destination, discs, blocked)
+            own = blocked_by_oem[i]
+            open_edges = open_all.copy()
+            open_edges[own[(oem_count[own] == 1) & ~blocked_moving[own]]] = True
+            plans[i] = pathfinder.plan(oem_xy[i], destination, discs, open_edges)
             if plans[i] is None:
                 failures[i] = f"{pathfinder.last_failure}:{phase}"
 
