@@ -17,12 +17,15 @@ CAUSE_LABELS = {
     "unstable_path_planning": "Unstable path-planning (%)",
 }
 
+def _failure_rate(cause: str) -> Any:
+    return lambda m: m["failure_rates"][cause]
+
+
 # (label, getter, with std)
 ROWS: list[tuple[str, Any, bool]] = [
     ("Task success rate (%)", lambda m: m["task_success_rate"], True),
     ("Task failure rate (%)", lambda m: m["task_failure_rate"], False),
-    *[(CAUSE_LABELS[c], (lambda c: lambda m: m["failure_rates"][c])(c), False)
-      for c in FAILURE_CAUSES],
+    *[(CAUSE_LABELS[c], _failure_rate(c), False) for c in FAILURE_CAUSES],
     ("OEM tracking (%)", lambda m: m.get("tracking_accuracy"), True),
     ("OEM path-finding (%)", lambda m: m["pathfinding_success_rate"], True),
     ("OEM displacement (mm)", lambda m: m["displacement_mm"], True),
@@ -47,7 +50,7 @@ def _format(value: float) -> str:
 
 def table_rows(metrics: list[dict[str, Any]]) -> list[tuple[str, str, float | None, float | None]]:
     """(label, text, mean, std) per Table-I row; '-' where no run has the metric."""
-    rows = []
+    rows: list[tuple[str, str, float | None, float | None]] = []
     for label, get, with_std in ROWS:
         values = [get(m) for m in metrics if get(m) is not None]
         if not values:

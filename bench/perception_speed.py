@@ -17,12 +17,12 @@ import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
 
-from scenarios import load_scenario  # noqa: E402
-from twin.perception.labeling import label_obstacles  # noqa: E402
-from twin.run import assemble  # noqa: E402
+from scenarios import load_scenario
+from twin.perception.labeling import label_obstacles
+from twin.run import assemble
 
 TARGET_HZ = 16.0
 

@@ -15,8 +15,8 @@ import sys
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-from scenarios import load_scenario  # noqa: E402
-from twin.run import run_scenario  # noqa: E402
+from scenarios import load_scenario
+from twin.run import run_scenario
 
 
 def main() -> int:

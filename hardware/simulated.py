@@ -17,6 +17,7 @@ import json
 import threading
 from collections.abc import Callable
 from dataclasses import asdict
+from typing import Any
 
 import cv2
 import numpy as np
@@ -585,14 +586,15 @@ class SimulatedRig:
         ahead = xy + 10.0 * np.stack([np.cos(theta), np.sin(theta)], axis=1)
         ahead_px = cam.device_to_pixel(ahead, axis)
         oems = []
-        for k in np.flatnonzero(cam.sees(xy, axis)):
+        for k in (int(v) for v in np.flatnonzero(cam.sees(xy, axis))):
             d = ahead_px[k] - centre_px[k]
             oems.append({"id": int(k), "x_px": round(float(centre_px[k, 0]), 3),
                          "y_px": round(float(centre_px[k, 1]), 3),
                          "theta_rad": round(float(np.arctan2(d[1], d[0])), 5),
                          "x_um": round(float(xy[k, 0]), 3), "y_um": round(float(xy[k, 1]), 3),
                          "damaged": bool(self.oem_damage[k, 1] > 0)})
-        debris, cells = [], []
+        debris: list[dict[str, Any]] = []
+        cells: list[dict[str, Any]] = []
         scene = self.camera.scene()
         for k in range(len(scene.free_xy_um)):
             r = float(scene.free_radius_um[k])
@@ -670,7 +672,7 @@ class SimulatedRig:
                           "camera_px": camera_px.round(4).tolist()},
         }
 
-    def truth(self) -> dict[str, object]:
+    def truth(self) -> dict[str, Any]:
         """Ground truth for the run record (scoring only; the control loop never reads it)."""
         self.world.advance_to(self._clock_s())
         o = self.optics

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import pymunk
-import pymunk.batch as batch
+from pymunk import batch
 
 from physics.device_map import DeviceMap
 
@@ -172,9 +172,9 @@ class DepWorld:
         self.space = pymunk.Space()
         self.space.iterations = 20
         for (a, b) in _static_segments(self.device):
-            shape = pymunk.Segment(self.space.static_body, a, b, self.device.resolution_um / 2)
-            shape.friction = 0.0
-            self.space.add(shape)
+            wall = pymunk.Segment(self.space.static_body, a, b, self.device.resolution_um / 2)
+            wall.friction = 0.0
+            self.space.add(wall)
         xy = np.vstack([self.oem_xy_um, self.free.xy_um])
         theta = np.concatenate([self.oem_theta_rad, np.zeros(m)])
         self._bodies = []
@@ -240,7 +240,7 @@ class DepWorld:
         to = layout[batch.BodyFields.TORQUE][0]
         rows[self._order, fo:fo + 2] = self._mass[:, None] * (v_um_s - self._v) / dt
         rows[self._order, to] = self._moment * (omega_rad_s - self._omega) / dt
-        self._write.set_float_buf(memoryview(np.ascontiguousarray(rows).ravel()))
+        self._write.set_float_buf(np.ascontiguousarray(rows).ravel().data)
         batch.set_space_bodies(self.space, self._force_fields, self._write)
 
     # ---------------------------------------------------------------- devices

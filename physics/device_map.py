@@ -21,7 +21,8 @@ class DeviceMap:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.obstacles.shape  # type: ignore[return-value]
+        rows, cols = self.obstacles.shape
+        return rows, cols
 
     @property
     def width_um(self) -> float:
@@ -90,8 +91,8 @@ def generate_device_map(
         radii = radius * rng.uniform(0.6, 1.0, vertices)
         polygon = np.stack([cx + radii * np.cos(angles), cy + radii * np.sin(angles)], axis=1)
         cv2.fillPoly(canvas, [np.round(polygon * scale).astype(np.int32)], 1)
-    for box in keep_out:
-        r0, r1 = max(int(box.y0_um * scale), edge_px), min(int(np.ceil(box.y1_um * scale)), rows - edge_px)
-        c0, c1 = max(int(box.x0_um * scale), edge_px), min(int(np.ceil(box.x1_um * scale)), cols - edge_px)
+    for zone in keep_out:
+        r0, r1 = max(int(zone.y0_um * scale), edge_px), min(int(np.ceil(zone.y1_um * scale)), rows - edge_px)
+        c0, c1 = max(int(zone.x0_um * scale), edge_px), min(int(np.ceil(zone.x1_um * scale)), cols - edge_px)
         canvas[r0:r1, c0:c1] = 0
     return DeviceMap(obstacles=canvas.astype(bool), resolution_um=resolution_um)

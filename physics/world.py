@@ -10,9 +10,8 @@ constant between updates, so the kinematic case needs no integration).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import math
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np

@@ -17,6 +17,7 @@ optical axis, axes along the camera's pixel axes.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,7 +112,7 @@ class RigParameters:
         return RigParameters._resolve(scenario, pick)
 
     @staticmethod
-    def _resolve(scenario: Scenario, pick) -> RigParameters:  # type: ignore[no-untyped-def]
+    def _resolve(scenario: Scenario, pick: Callable[[int, Drawn], float]) -> RigParameters:
         o, st = scenario.optics, scenario.stage
         projector = ProjectorGeometry(
             (o.dmd_width_px, o.dmd_height_px), (o.projector_field_width_um, o.projector_field_height_um),

@@ -7,7 +7,7 @@ import sys
 
 def oemtwin(*args, timeout=900):
     return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True,
-                          text=True, timeout=timeout)
+                          text=True, timeout=timeout, check=False)
 
 
 def test_sweep_writes_runs_and_table_one(tmp_path):

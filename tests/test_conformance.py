@@ -28,11 +28,11 @@ def test_a_stage_that_ignores_its_limits_fails_conformance():
     original = stage.set_position_um
 
     def unchecked(x_um: float, y_um: float) -> float:
-        stage._limits = (-np.inf, -np.inf, np.inf, np.inf)  # noqa: SLF001 - a broken backend
+        stage._limits = (-np.inf, -np.inf, np.inf, np.inf)
         try:
             return original(x_um, y_um)
         finally:
-            stage._limits = (0.0, 0.0, 6000.0, 4000.0)  # noqa: SLF001
+            stage._limits = (0.0, 0.0, 6000.0, 4000.0)
 
     stage.set_position_um = unchecked  # type: ignore[method-assign]
 

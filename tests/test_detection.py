@@ -80,14 +80,14 @@ def _pairs_rig(damaged_share: float) -> tuple[SimulatedRig, object]:
 
 
 def test_touching_pairs_are_all_found():
-    rig, scenario = _pairs_rig(damaged_share=0.0)
+    rig, _scenario = _pairs_rig(damaged_share=0.0)
     scores = score_frame(rig, detector_for(rig), gate_px(rig))
     assert scores["true_positives"] == 12 and scores["false_positives"] == 0
     assert max(scores["position_errors_px"]) <= 2.0
 
 
 def test_touching_and_damaged_oems_are_found():
-    rig, scenario = _pairs_rig(damaged_share=0.5)
+    rig, _scenario = _pairs_rig(damaged_share=0.5)
     assert (rig.oem_damage[:, 1] > 0).sum() >= 3
     scores = score_frame(rig, detector_for(rig), gate_px(rig))
     assert scores["true_positives"] >= 11 and scores["false_positives"] == 0
@@ -116,7 +116,7 @@ def test_oems_are_found_when_half_the_frame_is_off_the_device(seed):
     scenario = load_scenario("paper-on-device")
     clock = [0.0]
     rig = SimulatedRig(scenario, seed, clock_s=lambda: clock[0])
-    x0, y0, x1, y1 = rig.stage.get_limits_um()
+    x0, _y0, _x1, y1 = rig.stage.get_limits_um()
     rig.stage.set_position_um(x0 + 300.0, y1 - 300.0)  # the field hangs over a corner
     clock[0] = 30.0
     scores = score_frame(rig, detector_for(rig), gate_px(rig))

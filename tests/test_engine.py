@@ -14,7 +14,6 @@ class Recorder:
     def step(self, now_s):
         self.times.append(now_s)
         self.log.append(self.name)
-        return None
 
 
 def test_modules_run_at_their_rates_without_drift():

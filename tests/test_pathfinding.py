@@ -1,5 +1,7 @@
 """PRM* path-finding (III-F1): valid plans, right ends, determinism."""
 
+import itertools
+
 import cv2
 import numpy as np
 import pytest
@@ -32,7 +34,7 @@ def planner_and_map():
 
 def is_valid(path, lm, discs, radius, step_um=1.0):
     """The validator: every point at a fine step keeps the clearance, and avoids every disc."""
-    for a, b in zip(path[:-1], path[1:]):
+    for a, b in itertools.pairwise(path):
         n = max(2, int(np.linalg.norm(b - a) / step_um) + 1)
         points = a + (b - a) * np.linspace(0, 1, n)[:, None]
         if np.any(lm.clearance_at(points) < radius - RES):

@@ -97,7 +97,7 @@ def test_distorted_geometry_matches_the_camera_model():
 
 
 def test_the_aperture_direction_in_truth_points_at_the_slot():
-    rig, grid = _grid_rig(distortion_k1=0.0)
+    rig, _grid = _grid_rig(distortion_k1=0.0)
     image = rig.camera.snap().image.astype(np.float32)
     truth = rig.frame_truth()
     for oem in truth["oems"]:

@@ -5,6 +5,7 @@ import sys
 import tomllib
 from pathlib import Path
 
+import pydantic
 import pytest
 
 from scenarios import ScenarioError, load_scenario, parse_scenario
@@ -28,7 +29,7 @@ def test_builtin_scenarios_load_by_name():
 
 def test_scenarios_are_frozen():
     scenario = load_scenario("smoke")
-    with pytest.raises(Exception):
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
         scenario.oems.count = 3  # type: ignore[misc]
 
 
@@ -59,7 +60,7 @@ def test_bad_values_name_the_field(edit, expected):
 
 def run_cli(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=120)
+                          cwd=cwd, timeout=120, check=False)
 
 
 @pytest.mark.parametrize(

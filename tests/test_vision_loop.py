@@ -47,9 +47,9 @@ def test_paper_on_device_with_vision_tracks_its_oems():
 
 
 def test_glare_around_a_lost_oem_makes_it_non_observable():
-    from twin.perception.pipeline import Observation, VisionPerception
-    from twin.calibration import LoopCalibration
     from hardware.interfaces import Frame
+    from twin.calibration import LoopCalibration
+    from twin.perception.pipeline import Observation, VisionPerception
 
     scenario = load_scenario("paper-on-device")
     calibration = LoopCalibration.nominal(scenario)

@@ -20,6 +20,7 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from scenarios import Scenario, ScenarioError, load_scenario
 from scenarios.schema import CALIBRATION_SOURCES, central
@@ -28,7 +29,7 @@ EXIT_BAD_INPUT = 2
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, status 2, as for any bad input
+    def error(self, message: str) -> NoReturn:  # one line, status 2, as for any bad input
         print(f"oemtwin: {message}", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT)
 
@@ -111,10 +112,11 @@ def _main(argv: list[str] | None) -> int:
         scenario = scenario.model_copy(update={"perception": args.perception})
     if getattr(args, "calibration", None) is not None:
         scenario = _with_calibration(scenario, args.calibration)
-    if scenario.calibration_path() is not None and args.command in ("run", "sweep"):
+    calibration_path = scenario.calibration_path()
+    if calibration_path is not None and args.command in ("run", "sweep"):
         from twin.calibration.file import read_calibration
 
-        read_calibration(scenario.calibration_path())  # a bad file fails before anything starts
+        read_calibration(calibration_path)  # a bad file fails before anything starts
     if args.command == "calibrate":
         return _calibrate(scenario, args.seed, args.out)
     if args.command == "run":

@@ -31,7 +31,8 @@ from array import array
 from collections.abc import Callable, Generator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from types import TracebackType
+from typing import TYPE_CHECKING, Any, Literal, Protocol, cast, runtime_checkable
 
 import numpy as np
 import simpy
@@ -41,6 +42,9 @@ from simpy.events import Event
 
 from hardware.interfaces import DeviceError, DeviceTimeout
 from twin.interlock import Fault
+
+if TYPE_CHECKING:
+    from simpy.events import EventPriority
 
 Update = Callable[[], None]
 
@@ -108,7 +112,8 @@ class _AtTick(Event):
         super().__init__(env)
         self._ok = True
         self._value = None
-        env.schedule(self, priority, delay)
+        # simpy orders events by any int priority; its annotation names only its two levels.
+        env.schedule(self, cast("EventPriority", priority), delay)
 
 
 def _percentile(samples: array, q: float) -> float:
@@ -269,8 +274,8 @@ class Scheduler:
         timing = self.timings.setdefault(module.name, ModuleTiming())
         if runs_during_stage_motion:
             self.unpaused_modules.add(module.name)
-        offload = self.realtime and isinstance(module, OffloadableModule)
-        batched = not self.realtime and isinstance(module, BatchedModule)
+        offloaded = module if self.realtime and isinstance(module, OffloadableModule) else None
+        batched = module if not self.realtime and isinstance(module, BatchedModule) else None
         beats = self.realtime and module.name == "kinematics"
         lag_bound_s = self.max_lag_s.get(module.name)
 
@@ -284,13 +289,14 @@ class Scheduler:
                                     f"(bound {lag_bound_s:.4f} s)")
                     with _ModuleFaults(module.name):
                         steps = 1
-                        if offload:
+                        if offloaded is not None:
                             update, compute_s = yield from self._on_worker(
-                                module.name, priority, module.compute, module.read(self.now_s()))
-                        elif batched:
+                                module.name, priority, offloaded.compute,
+                                offloaded.read(self.now_s()))
+                        elif batched is not None:
                             steps = self._quiet_steps(period)
                             started = time.perf_counter()
-                            module.step_ticks(self.now_s(), steps, period / self.tick_hz)
+                            batched.step_ticks(self.now_s(), steps, period / self.tick_hz)
                             compute_s = time.perf_counter() - started
                             update = None
                             k += steps - 1
@@ -469,7 +475,7 @@ class _ModuleFaults:
         return None
 
     def __exit__(self, kind: type[BaseException] | None, error: BaseException | None,
-                 _traceback: Any) -> bool:
+                 _traceback: TracebackType | None) -> Literal[False]:
         if error is None or isinstance(error, (Fault, RunStopped, GeneratorExit)) or not isinstance(
                 error, Exception):
             return False

@@ -67,15 +67,15 @@ def write_files_atomic(files: dict[Path, str]) -> None:
     file is written, so a failure leaves none of them half-written."""
     staged: list[tuple[Path, Path]] = []
     try:
-        for path, text in files.items():
-            path = Path(path)
+        for name, text in files.items():
+            path = Path(name)
             path.parent.mkdir(parents=True, exist_ok=True)
-            handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-            staged.append((Path(temporary), path))
+            handle, temporary_name = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+            staged.append((Path(temporary_name), path))
             with os.fdopen(handle, "w", encoding="utf-8") as stream:
                 stream.write(text)
-        for temporary, path in staged:
-            os.replace(temporary, path)
+        for temporary, target in staged:
+            os.replace(temporary, target)
     except BaseException:
         for temporary, _path in staged:
             temporary.unlink(missing_ok=True)

@@ -10,9 +10,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from scenarios import Scenario, scenario_sha256
-from twin.records import dumps_json, write_record
 from hardware.simulated import SimulatedRig
+from scenarios import Scenario, scenario_sha256
+from twin.control import Controller
+from twin.engine import Scheduler
+from twin.records import dumps_json, write_record
 from twin.run import assemble
 
 COCO_CATEGORIES = [{"id": 1, "name": "oem"}, {"id": 2, "name": "debris"}, {"id": 3, "name": "cell"}]
@@ -30,11 +32,12 @@ def frame_at(scenario: Scenario, seed: int, time_s: float) -> tuple[np.ndarray, 
 
     At time 0 nothing has moved yet: the rig alone is built (no loop, no calibration).
     """
+    scheduler: Scheduler | None = None
+    controller: Controller | None = None
     if time_s > 0:
         scheduler, rig, controller, _ = assemble(scenario, seed)
         end_s = scheduler.run(time_s)
     else:
-        scheduler = controller = None
         rig, end_s = SimulatedRig(scenario, seed, clock_s=lambda: 0.0), 0.0
     frame = rig.camera.snap()
     truth = rig.frame_truth()
@@ -68,7 +71,8 @@ def dataset(scenario: Scenario, frames: int, out_dir: Path, time_s: float = 0.0,
     annotation also carries its centre and aperture direction). Written atomically.
     """
     files: dict[str, str | bytes] = {}
-    images, annotations = [], []
+    images: list[dict[str, Any]] = []
+    annotations: list[dict[str, Any]] = []
     for k in range(frames):
         seed = first_seed + k
         image, truth = frame_at(scenario, seed, time_s)

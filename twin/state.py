@@ -61,7 +61,8 @@ class CalibratedStage:
     def reach_um(self) -> tuple[float, float, float, float]:
         """Bounds on the map of where the stage can put the optical axis."""
         x0, y0, x1, y1 = self.device.get_limits_um()
-        corners = np.array([self.calibration.axis_um(c) for c in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))])
+        corners = np.array([self.calibration.axis_um(np.array(c))
+                            for c in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))])
         (a0, b0), (a1, b1) = corners.min(axis=0), corners.max(axis=0)
         return float(a0), float(b0), float(a1), float(b1)
 

@@ -272,10 +272,9 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
         if allow_reverse[i] and abs(_wrap(desired_theta - theta[i])) > 0.5 * math.pi:
             desired_theta = _wrap(desired_theta + math.pi)
         held = False
-        if rotate_only:
-            if abs(_wrap(desired_theta - theta[i])) > ROTATE_FIRST_TOLERANCE_RAD:
-                ax, ay = 0.0, 0.0
-                held = True
+        if rotate_only and abs(_wrap(desired_theta - theta[i])) > ROTATE_FIRST_TOLERANCE_RAD:
+            ax, ay = 0.0, 0.0
+            held = True
         # ---- obstacle-avoidance on the candidate velocity ----
         v1x, v1y, speed1 = _clamp2_norm(v0x + ax * dt, v0y + ay * dt, s_max[i])
         if speed1 > 0.0:

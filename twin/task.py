@@ -34,6 +34,7 @@ import numpy as np
 
 from twin.events import EventLog
 
+
 class Phase(str, Enum):
     TO_TARGET = "to_target"
     TO_DROPOFF = "to_dropoff"

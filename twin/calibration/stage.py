@@ -35,7 +35,7 @@ def zncc_shift_px(reference: np.ndarray, moved: np.ndarray, max_shift_px: int,
     dx, dy, peak = _zncc_peak(reference, moved, max_shift_px, fit_half_px)
     h, w = moved.shape
     for _ in range(refinements):
-        back = np.float32([[1, 0, -dx], [0, 1, -dy]])
+        back = np.array([[1, 0, -dx], [0, 1, -dy]], np.float32)
         resampled = cv2.warpAffine(np.asarray(moved, np.float32), back, (w, h),
                                    flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
         rx, ry, peak = _zncc_peak(reference, resampled, 2, fit_half_px)
@@ -54,10 +54,10 @@ def _zncc_peak(reference: np.ndarray, moved: np.ndarray, max_shift_px: int,
         raise ValueError(f"a {w} x {h} image is too small to search shifts of {max_shift_px} px")
     template = np.ascontiguousarray(reference[m:h - m, m:w - m], np.float32)
     score = cv2.matchTemplate(np.ascontiguousarray(moved, np.float32), template, cv2.TM_CCOEFF_NORMED)
-    iy, ix = np.unravel_index(int(np.argmax(score)), score.shape)
+    peak_y, peak_x = np.unravel_index(int(np.argmax(score)), score.shape)
     k = fit_half_px
-    iy = int(np.clip(iy, k, score.shape[0] - 1 - k))
-    ix = int(np.clip(ix, k, score.shape[1] - 1 - k))
+    iy = int(np.clip(peak_y, k, score.shape[0] - 1 - k))
+    ix = int(np.clip(peak_x, k, score.shape[1] - 1 - k))
     window = score[iy - k:iy + k + 1, ix - k:ix + k + 1].astype(np.float64)
     yy, xx = np.mgrid[-k:k + 1, -k:k + 1].astype(np.float64)
     coefficients = polynomial.fit(xx.ravel(), yy.ravel(), window.ravel(), 3)

@@ -41,14 +41,14 @@ class TaskModule:
                     harvest.release(i, now_s)
                     harvest.next_after_cargo_change(i, state.oem_xy[i], now_s)
                     continue
-            elif task.phase is Phase.TO_PARKING:
-                if (np.linalg.norm(xy - task.destination_um) <= sc.failure.park_tolerance_um
-                        and np.hypot(*state.movers.vel[i]) < 0.01 * state.movers.s_max[i]):
-                    harvest.park(i, now_s)
-                    state.movers.enabled[i] = False
-                    state.movers.set_path(i, None)
-                    state.events.add(now_s, "parked", oem=i, slot=task.slot)
-                    continue
+            elif (task.phase is Phase.TO_PARKING
+                  and np.linalg.norm(xy - task.destination_um) <= sc.failure.park_tolerance_um
+                  and np.hypot(*state.movers.vel[i]) < 0.01 * state.movers.s_max[i]):
+                harvest.park(i, now_s)
+                state.movers.enabled[i] = False
+                state.movers.set_path(i, None)
+                state.events.add(now_s, "parked", oem=i, slot=task.slot)
+                continue
             self._watch_progress(i, task, now_s)
         if not harvest.any_active:
             state.end_s = now_s

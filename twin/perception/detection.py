@@ -314,8 +314,8 @@ class OemDetector:
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Every OEM found in ``image`` (full-resolution pixel coordinates), best first."""
         binary = self.binarise(image)
-        count, labels, stats, centroids = cv2.connectedComponentsWithStats(binary, connectivity=8)
-        found: list[tuple[float, float, float, float]] = []
+        _count, labels, stats, centroids = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        found: list[tuple[float, float, float, float, tuple[float, ...]]] = []
         for combo, box, merged in self._candidates(stats, centroids):
             for x, y, mse, crop, origin in self._match(labels, combo, box, merged):
                 x, y = self._refine_centre(crop, origin, x, y)

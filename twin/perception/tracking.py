@@ -47,18 +47,18 @@ class Tracker:
         used_detections: set[int] = set()
         order = np.argsort(distance, axis=None, kind="stable")
         for flat in order:
-            track, detection = np.unravel_index(int(flat), distance.shape)
+            track, detection = (int(v) for v in np.unravel_index(int(flat), distance.shape))
             if distance[track, detection] > self.match_radius_um:
                 break
             if track in matched or detection in used_detections:
                 continue
-            matched[int(track)] = int(detection)
-            used_detections.add(int(detection))
+            matched[track] = detection
+            used_detections.add(detection)
         for detection in range(len(xy_um)):
             if detection in used_detections:
                 continue
-            for track in np.argsort(distance[:, detection], kind="stable"):
-                track = int(track)
+            for nearest in np.argsort(distance[:, detection], kind="stable"):
+                track = int(nearest)
                 if distance[track, detection] > self.reid_radius_um:
                     break
                 if track in matched:

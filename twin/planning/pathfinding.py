@@ -218,7 +218,7 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
     # can dip by at most step_um/2, so the states need that much more.
     threshold = radius_um + 0.5 * step_um + resolution_um
 
-    def valid(state) -> bool:  # noqa: ANN001 - an OMPL state
+    def valid(state) -> bool:
         return _state_valid(clearance_um, resolution_um, threshold, state[0], state[1])
 
     space = ob.RealVectorStateSpace(2)
@@ -239,11 +239,11 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
     class SeededSampler(ob.ValidStateSampler):
         """Uniform valid states drawn from the run's generator (not OMPL's global RNG)."""
 
-        def __init__(self, space_information) -> None:  # noqa: ANN001
+        def __init__(self, space_information) -> None:
             super().__init__(space_information)
             self.setName("seeded")
 
-        def sample(self, state) -> bool:  # noqa: ANN001
+        def sample(self, state) -> bool:
             k = int(rng.integers(len(free_rows)))
             jitter = rng.uniform(0.0, resolution_um, 2)
             state_x = free_cols[k] * resolution_um + jitter[0]
@@ -253,12 +253,12 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
             col, row = int(state_x / resolution_um), int(state_y / resolution_um)
             return bool(clearance_um[row, col] >= threshold)
 
-        def sampleNear(self, state, near, distance) -> bool:  # noqa: ANN001, N802
+        def sampleNear(self, state, near, distance) -> bool:
             return False
 
     samplers: list[ob.ValidStateSampler] = []
 
-    def allocate(space_information):  # noqa: ANN001, ANN202
+    def allocate(space_information):
         sampler = SeededSampler(space_information)
         samplers.append(sampler)
         return sampler
@@ -271,7 +271,7 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
         """OMPL's discrete motion check in one compiled call: a Python state-validity
         callback per checked state cost millions of calls a roadmap."""
 
-        def checkMotion(self, s1, s2) -> bool:  # noqa: ANN001, N802 - OMPL's names
+        def checkMotion(self, s1, s2) -> bool:
             return _motion_valid(clearance_um, resolution_um, threshold, longest_segment_um,
                                  s1[0], s1[1], s2[0], s2[1])
 
@@ -280,7 +280,8 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
     planner = og.PRMstar(info)
     setup.setPlanner(planner)
     setup.setup()
-    planner.growRoadmapPtc(ob.PlannerTerminationCondition(lambda: planner.milestoneCount() >= milestones))
+    planner.growRoadmapPtc(ob.PlannerTerminationCondition(
+        lambda grown=planner: grown.milestoneCount() >= milestones))
     data = ob.PlannerData(info)
     planner.getPlannerData(data)
     count = data.numVertices()
@@ -291,7 +292,8 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
         xy[v] = state[0], state[1]
         edges.extend((v, int(w)) for w in data.getEdges(v) if w > v)
     # Release OMPL objects now, inside this scope, so none outlive the interpreter.
-    del data, planner, setup, info, samplers, space, bounds, motion_validator
+    samplers.clear()
+    del data, planner, setup, info, space, bounds, motion_validator
     return xy, np.asarray(edges, np.int64).reshape(-1, 2)
 
 

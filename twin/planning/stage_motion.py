@@ -9,6 +9,7 @@ and S0 the OEMs' current speed.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +34,7 @@ def navigable_length_um(path: np.ndarray, box: np.ndarray) -> float:
     if not (x0 <= path[0, 0] <= x1 and y0 <= path[0, 1] <= y1):
         return 0.0
     total = 0.0
-    for a, b in zip(path[:-1], path[1:]):
+    for a, b in itertools.pairwise(path):
         d = b - a
         # Liang-Barsky: the largest t in [0, 1] with a + t d inside the box.
         t_exit = 1.0
@@ -64,7 +65,7 @@ def score(paths: list[np.ndarray], max_speeds_um_s: np.ndarray, box: np.ndarray)
 
 def point_along(path: np.ndarray, distance_um: float) -> np.ndarray:
     """The point at arc length ``distance_um`` along the polyline (its end if shorter)."""
-    for a, b in zip(path[:-1], path[1:]):
+    for a, b in itertools.pairwise(path):
         segment = float(np.hypot(*(b - a)))
         if distance_um <= segment and segment > 0:
             return a + (b - a) * (distance_um / segment)
@@ -118,8 +119,8 @@ def plan_stage(paths: list[np.ndarray], max_speeds_um_s: np.ndarray, stage_xy_um
     else:
         candidates = candidate_positions([paths[serve_first]], space, candidate_count)
     x0, y0, x1, y1 = limits_um
-    best_speed = (current.average_speed_um_s * (1 + min_gain), None)
-    best_length = (current.navigable_um * (1 + min_gain), None)
+    best_speed: tuple[float, np.ndarray | None] = (current.average_speed_um_s * (1 + min_gain), None)
+    best_length: tuple[float, np.ndarray | None] = (current.navigable_um * (1 + min_gain), None)
     for candidate in candidates:
         p = np.array([min(max(candidate[0], x0), x1), min(max(candidate[1], y0), y1)])
         s = score(paths, max_speeds_um_s, space.box(p))
