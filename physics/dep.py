@@ -202,6 +202,14 @@ class DepWorld:
         self._omega = np.zeros(n + m)
         self._read = batch.Buffer()
         self._write = batch.Buffer()
+        # The buffers' layouts, once: pymunk builds them anew (enum sets, a few us) on each call.
+        state = batch.get_body_layout(self._state_fields)
+        self._state_stride = state.float_stride
+        self._state_at = {name: state[getattr(batch.BodyFields, name)][0]
+                          for name in ("ANGLE", "POSITION", "VELOCITY", "ANGULAR_VELOCITY")}
+        force = batch.get_body_layout(self._force_fields)
+        self._force_stride = force.float_stride
+        self._force_at = (force[batch.BodyFields.FORCE][0], force[batch.BodyFields.TORQUE][0])
         self._order = self._native_order()
         self._xy = xy.copy()
         self._theta = theta.copy()
@@ -219,13 +227,10 @@ class DepWorld:
     def _pull_state(self) -> None:
         self._read.clear()
         batch.get_space_bodies(self.space, self._state_fields, self._read)
-        layout = batch.get_body_layout(self._state_fields)
-        rows = np.frombuffer(self._read.float_buf(), dtype=np.float64).reshape(-1, layout.float_stride)
+        rows = np.frombuffer(self._read.float_buf(), dtype=np.float64).reshape(-1, self._state_stride)
         rows = rows[self._order]
-        a = layout[batch.BodyFields.ANGLE][0]
-        p = layout[batch.BodyFields.POSITION][0]
-        v = layout[batch.BodyFields.VELOCITY][0]
-        w = layout[batch.BodyFields.ANGULAR_VELOCITY][0]
+        at = self._state_at
+        a, p, v, w = at["ANGLE"], at["POSITION"], at["VELOCITY"], at["ANGULAR_VELOCITY"]
         self._theta = rows[:, a].copy()
         self._xy = rows[:, p:p + 2].copy()
         self._v = rows[:, v:v + 2].copy()
@@ -234,10 +239,8 @@ class DepWorld:
     def _push_velocity(self, v_um_s: np.ndarray, omega_rad_s: np.ndarray) -> None:
         """Forces and torques that bring each body to this velocity within one step."""
         dt = self.params.step_s
-        layout = batch.get_body_layout(self._force_fields)
-        rows = np.zeros((self._n_native, layout.float_stride))
-        fo = layout[batch.BodyFields.FORCE][0]
-        to = layout[batch.BodyFields.TORQUE][0]
+        rows = np.zeros((self._n_native, self._force_stride))
+        fo, to = self._force_at
         rows[self._order, fo:fo + 2] = self._mass[:, None] * (v_um_s - self._v) / dt
         rows[self._order, to] = self._moment * (omega_rad_s - self._omega) / dt
         self._write.set_float_buf(np.ascontiguousarray(rows).ravel().data)

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from scenarios.schema import Drawn, Scenario, central
 
@@ -30,6 +31,25 @@ STREAM_RIG = 107  # SeedSequence spawn key of the rig's parameter draws (see har
 def _rotation(theta_rad: float) -> np.ndarray:
     c, s = np.cos(theta_rad), np.sin(theta_rad)
     return np.array([[c, -s], [s, c]])
+
+
+@njit(cache=True, nogil=True)
+def _undistort(undone: np.ndarray, half_x: float, half_y: float, k1: float, steps: int
+               ) -> np.ndarray:
+    """The fixed point rel = undone - (distort(rel) - rel), ``steps`` steps from undone (|k1|
+    << 1: it contracts by about 3 k1 a step). Point by point, the operations of
+    :meth:`ProjectorGeometry._distort` on whole arrays (the same bits), without a pass over
+    memory per operation: a full camera grid is 4 million points."""
+    out = np.empty_like(undone)
+    for i in range(undone.shape[0]):
+        ux, uy = undone[i, 0], undone[i, 1]
+        rx, ry = ux, uy
+        for _ in range(steps):
+            qx, qy = rx / half_x, ry / half_y
+            factor = 1.0 + k1 * ((qx * qx + qy * qy) / 2.0)
+            rx, ry = ux - (rx * factor - rx), uy - (ry * factor - ry)
+        out[i, 0], out[i, 1] = rx, ry
+    return out
 
 
 @dataclass(frozen=True)
@@ -75,9 +95,9 @@ class ProjectorGeometry:
         """The inverse of :meth:`dmd_to_camera_um` (fixed-point iteration on the distortion)."""
         undone = np.linalg.solve(self.linear, (np.asarray(rel_um, float).reshape(-1, 2)
                                                - np.asarray(self.offset_um, float)).T).T
-        rel = undone.copy()
-        for _ in range(20):  # |k1| << 1: contracts by about 3 k1 a step
-            rel = undone - (self._distort(rel) - rel)
+        half = np.array(self.field_um) / 2.0
+        rel = _undistort(np.ascontiguousarray(undone), float(half[0]), float(half[1]),
+                         float(self.k1), 20)
         return rel / self.um_per_px + self.centre_px
 
     @property

@@ -1,5 +1,6 @@
 """Same scenario and seed: byte-identical result.json across processes and hash seeds."""
 
+import hashlib
 import os
 import subprocess
 import sys
@@ -48,6 +49,25 @@ def test_timing_is_kept_out_of_the_result(records):
     text = (a / "result.json").read_text()
     assert "wall" not in text
     assert (a / "timing.json").exists()
+
+
+# The bytes of `oemtwin run smoke --seed 0` (to its end at 52.125 s). A change that alters
+# them alters what the simulation computes: say why in its commit and re-measure the README's
+# tables, then record the new hashes here. (Speed work must leave them alone.)
+SMOKE_SEED_0_SHA256 = {
+    "result.json": "355e3f8066daf32c306ce45bb164a4935d8f493cd07c6274d005f3246ea7353e",
+    "events.jsonl": "bbcb4a1db2aadd01722fa1d66ed70e7350d549694f978bc071d1749b3bc5a9c3",
+    "trajectories.csv": "f62a4eec69db13e19990d7f2dc8c38c16cde2ab349f152d5f51b3c9c55f1fc81",
+}
+
+
+def test_smoke_seed_0_gives_the_recorded_bytes(tmp_path):
+    subprocess.run([sys.executable, "-m", "twin.cli", "run", "smoke", "--seed", "0", "--out",
+                    str(tmp_path), "--quiet"], capture_output=True, text=True, timeout=600,
+                   check=True)
+    digests = {name: hashlib.sha256((tmp_path / name).read_bytes()).hexdigest()
+               for name in SMOKE_SEED_0_SHA256}
+    assert digests == SMOKE_SEED_0_SHA256
 
 
 def _dep_run(out: Path, hash_seed: str) -> None:
