@@ -67,17 +67,17 @@ def static_capsule_clear(clear_map: np.ndarray, res: float, px: float, py: float
     (clearance - radius) cannot skip an obstacle. An object already closer than
     ``radius`` may move as long as it gets no closer.
     """
-    c0 = _clearance(clear_map, res, px, py)
-    r = min(radius, c0)
+    c = _clearance(clear_map, res, px, py)
+    r = min(radius, c)
     t = 0.0
     step_min = 0.5 * res
-    while True:
-        c = _clearance(clear_map, res, px + t * dx, py + t * dy)
+    while True:  # c: the clearance at p + t d (at t = 0, p itself: one lookup for both)
         if c < r:
             return False
         if t >= length:
             return True
         t = min(length, t + max(c - r, step_min))
+        c = _clearance(clear_map, res, px + t * dx, py + t * dy)
 
 
 @njit(cache=True, nogil=True)

@@ -26,16 +26,25 @@ def evaluate(coefficients: np.ndarray, x: np.ndarray, y: np.ndarray, degree: int
     """The polynomials (terms, k) at the points (n,) -> (n, k). ``groups``: row counts of
     consecutive sets of points, each multiplied on its own. BLAS rounds a product's rows
     differently with how many rows it multiplies at once, and a run's results must not depend
-    on how many of its ticks were computed together."""
+    on how many of its ticks were computed together. (A stack of equal sets multiplies as one
+    call: numpy multiplies a stack matrix by matrix, with the same rounding.)"""
     monomials = terms(x, y, degree)
     if groups is None:
         return monomials @ coefficients
     out = np.empty((len(monomials), coefficients.shape[1]))
+    groups = np.asarray(groups, np.int64)
+    if len(groups) == 0:
+        return out
+    # runs of consecutive sets of one size
+    edges = np.flatnonzero(np.diff(groups)) + 1
     start = 0
-    for count in groups:
-        if count:
-            out[start:start + count] = monomials[start:start + count] @ coefficients
-            start += count
+    for run in np.split(groups, edges):
+        count, sets = int(run[0]), len(run)
+        rows = count * sets
+        if rows:
+            stacked = monomials[start:start + rows].reshape(sets, count, -1) @ coefficients
+            out[start:start + rows] = stacked.reshape(rows, -1)
+            start += rows
     return out
 
 
