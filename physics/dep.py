@@ -40,6 +40,7 @@ from pymunk import batch
 from physics.device_map import DeviceMap
 
 BOLTZMANN_PN_UM_PER_K = 1.380649e-5  # k_B in pN um / K
+_NOISE_BLOCK_STEPS = 256  # Brownian draws a call to the generator
 _KIND_OEM, _KIND_DEBRIS, _KIND_CELL = 0, 1, 2
 
 
@@ -168,6 +169,13 @@ class DepWorld:
         self._brownian_rad = np.sqrt(2 * kt / self._rot_drag * p.step_s)
         self._patch_xy = np.array([[q.x_um, q.y_um] for q in self.patches]).reshape(-1, 2)
         self._patch_r = np.array([q.radius_um for q in self.patches])
+        # Per-step constants, computed once (the same values, not a pass over arrays each step).
+        self._brownian_um_s = (self._brownian_um / p.step_s)[:, None]
+        self._is_oem = self.kind == _KIND_OEM
+        # Brownian draws come in blocks of steps: the generator fills a block in the order
+        # that one draw a step takes, so the sequence is the same, for one call per block.
+        self._noise = np.zeros((0, len(radius), 3))
+        self._noise_next = 0
 
         self.space = pymunk.Space()
         self.space.iterations = 20
@@ -289,8 +297,9 @@ class DepWorld:
     def _drag_factor_here(self) -> np.ndarray:
         if len(self._patch_r) == 0:
             return np.ones(len(self._xy))
-        d = np.linalg.norm(self._xy[:, None, :] - self._patch_xy[None, :, :], axis=2)
-        on_patch = (d < self._patch_r[None, :]).any(axis=1) & (self.kind == _KIND_OEM)
+        gap = self._xy[:, None, :] - self._patch_xy[None, :, :]
+        d = np.sqrt(np.add.reduce(gap * gap, axis=2))  # np.linalg.norm's own sum, less overhead
+        on_patch = (d < self._patch_r[None, :]).any(axis=1) & self._is_oem
         return np.where(on_patch, self.params.patch_drag_factor, 1.0)
 
     def step(self) -> None:
@@ -303,14 +312,19 @@ class DepWorld:
         factor = self._drag_factor_here()
         velocity = force / (self._drag * factor)[:, None] + self.flow.velocity_um_s(self._xy, self.t_s)
         omega = torque / (self._rot_drag * factor)
-        noise = self.rng.standard_normal((len(self._xy), 3))
-        velocity += noise[:, :2] * (self._brownian_um / p.step_s)[:, None]
+        if self._noise_next == len(self._noise):
+            self._noise = self.rng.standard_normal((_NOISE_BLOCK_STEPS, len(self._xy), 3))
+            self._noise_next = 0
+        noise = self._noise[self._noise_next]
+        self._noise_next += 1
+        velocity += noise[:, :2] * self._brownian_um_s
         omega += noise[:, 2] * self._brownian_rad / p.step_s
         self._push_velocity(velocity, omega)
         before = self._xy[:n].copy()
         self.space.step(p.step_s)
         self._pull_state()
-        self.travelled_um += np.linalg.norm(self._xy[:n] - before, axis=1)
+        moved = self._xy[:n] - before
+        self.travelled_um += np.sqrt(np.add.reduce(moved * moved, axis=1))
         self.t_s = (self.steps + 1) * p.step_s
         self.steps += 1
         self.oem_xy_um = self._xy[:n].copy()

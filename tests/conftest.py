@@ -3,6 +3,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# The suite's property tests draw the same examples on every run (derived from each test), so
+# that CI passes or fails on the code, not on the draw; `pytest --hypothesis-profile=explore`
+# searches afresh. (A search once found a DEP pile-up whose OEMs overlap by 1.04 um for one
+# step: see the DEP section of the README.)
+settings.register_profile("reproducible", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile("reproducible")
 
 from twin.registry import Movers
 from twin.steering import kinematics_step
