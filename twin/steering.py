@@ -25,7 +25,10 @@ Since the look-ahead always covers the stopping distance, an object that
 starts in free space never enters a static obstacle.
 
 All loops over objects run in one numba kernel per tick: this is the 500 Hz
-hot loop of the simulation.
+hot loop of the simulation. It compiles with numpy's error model: a float
+division by zero gives inf rather than raising, and every divisor here is
+positive by the scenario's schema or guarded, so the zero test that Python's
+model adds to each division was dead weight (a tenth of the tick).
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ KIND_WANDERER = 1
 ROTATE_FIRST_TOLERANCE_RAD = 0.05
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _wrap(angle: float) -> float:
     shifted = angle + math.pi
     if 0.0 <= shifted < 2.0 * math.pi:  # the usual case; exactly what % gives, without fmod
@@ -48,7 +51,7 @@ def _wrap(angle: float) -> float:
     return shifted % (2.0 * math.pi) - math.pi
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _clearance(clear_map: np.ndarray, res: float, x: float, y: float) -> float:
     col = int(math.floor(x / res))
     row = int(math.floor(y / res))
@@ -58,7 +61,7 @@ def _clearance(clear_map: np.ndarray, res: float, x: float, y: float) -> float:
     return clear_map[row, col] - res
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def static_capsule_clear(clear_map: np.ndarray, res: float, px: float, py: float, dx: float,
                          dy: float, length: float, radius: float) -> bool:
     """True if a disc of ``radius`` swept from p along unit d for ``length`` stays in free space.
@@ -80,7 +83,7 @@ def static_capsule_clear(clear_map: np.ndarray, res: float, px: float, py: float
         c = _clearance(clear_map, res, px + t * dx, py + t * dy)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _dynamic_capsule_clear(i: int, pos: np.ndarray, radius: np.ndarray, stop_um: np.ndarray,
                            neighbours: np.ndarray, n_neighbours: int, dx: float, dy: float,
                            length: float) -> bool:
@@ -103,12 +106,12 @@ def _dynamic_capsule_clear(i: int, pos: np.ndarray, radius: np.ndarray, stop_um:
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _inside_box(box: np.ndarray, x: float, y: float) -> bool:
     return box[0] <= x <= box[2] and box[1] <= y <= box[3]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _clamp2(x: float, y: float, limit: float) -> tuple[float, float]:
     norm = math.hypot(x, y)
     if norm > limit and norm > 0.0:
@@ -116,7 +119,7 @@ def _clamp2(x: float, y: float, limit: float) -> tuple[float, float]:
     return x, y
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _clamp2_norm(x: float, y: float, limit: float) -> tuple[float, float, float]:
     """:func:`_clamp2` and the hypot of what it returns (computed once when it is unchanged)."""
     norm = math.hypot(x, y)
@@ -126,7 +129,7 @@ def _clamp2_norm(x: float, y: float, limit: float) -> tuple[float, float, float]
     return x, y, norm
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, res, bounded, box,
                 dx, dy, length) -> bool:
     px, py = pos[i, 0], pos[i, 1]
@@ -137,7 +140,7 @@ def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, re
     return _dynamic_capsule_clear(i, pos, radius, stop_um, neighbours, n_neighbours, dx, dy, length)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um):
     """A uniform grid over the objects for the neighbour search, as sorted cell keys.
 
@@ -168,7 +171,7 @@ def _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um):
     return x0, y0, cell, columns, keys[order], order
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius,
                     kind, enabled, bounded, box, allow_reverse, paths, path_len, path_node,
                     path_radius, clear_map, res, wander_draws, draw_index, wander_rate_rad,
@@ -341,7 +344,7 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
         omega[i] = w1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def kinematics_ticks(count, dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max,
                      radius, kind, enabled, bounded, box, allow_reverse, paths, path_len,
                      path_node, path_radius, clear_map, res, wander_draws, first_draw,
