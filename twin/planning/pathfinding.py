@@ -34,6 +34,15 @@ def _segment_clear(clear_map, res, ax, ay, bx, by, radius) -> bool:
 
 
 @njit(cache=True, nogil=True)
+def _segments_clear(clear_map, res, a, b, radius) -> np.ndarray:
+    """clear[s]: :func:`_segment_clear` of segment a[s]-b[s]."""
+    clear = np.empty(a.shape[0], np.bool_)
+    for s in range(a.shape[0]):
+        clear[s] = _segment_clear(clear_map, res, a[s, 0], a[s, 1], b[s, 0], b[s, 1], radius)
+    return clear
+
+
+@njit(cache=True, nogil=True)
 def _segments_hit_discs(a: np.ndarray, b: np.ndarray, centres: np.ndarray, reach: np.ndarray
                         ) -> np.ndarray:
     """hit[s] is True if segment a[s]-b[s] passes closer than reach[d] to any centre[d]."""
@@ -81,7 +90,8 @@ def _grid_edges(a, b, cell_um, n_cols, n_rows):
 def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_rows, centres, reach,
                             stamp):
     """Indices of edges passing closer than reach[d] to some centre[d] (each edge once)."""
-    found = []
+    found = np.empty(stamp.shape[0], np.int64)
+    count = 0
     for d in range(centres.shape[0]):
         cx, cy, rr = centres[d, 0], centres[d, 1], reach[d]
         c0, c1 = int((cx - rr) / cell_um), int((cx + rr) / cell_um)
@@ -100,12 +110,11 @@ def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_row
                     ex, ey = ox - t * dx, oy - t * dy
                     if ex * ex + ey * ey < rr * rr:
                         stamp[e] = True
-                        found.append(e)
-    out = np.empty(len(found), np.int64)
-    for k in range(len(found)):
-        out[k] = found[k]
+                        found[count] = e
+                        count += 1
+    for k in range(count):
         stamp[found[k]] = False
-    return out
+    return found[:count].copy()
 
 
 @njit(cache=True, nogil=True)
@@ -349,6 +358,8 @@ class PathFinder:
         self.blocked_edge_ids(disc)
         if len(self.node_xy) > 1:
             self.segment_clear(self.node_xy[0], self.node_xy[1], disc)
+            self._segments_clear(self.node_xy[:1].copy(), self.node_xy[1:2].copy(), disc,
+                                 self.radius_um)
 
     def blocked_edges(self, discs: Discs) -> np.ndarray:
         """Bool mask of roadmap edges that the discs (inflated by the OEM radius) block."""
@@ -380,13 +391,22 @@ class PathFinder:
             reach = discs.radius_um + self.radius_um
             outside = np.linalg.norm(discs.xy_um - point, axis=1) >= reach
             discs = Discs(discs.xy_um[outside], discs.radius_um[outside])
+        here = np.repeat(np.asarray(point, float)[None, :], len(nodes), axis=0)
+        milestones = np.ascontiguousarray(self.node_xy[nodes])
         if is_start:
-            keep = [i for i, node in enumerate(nodes)
-                    if self.segment_clear(point, self.node_xy[node], discs, static_radius)]
+            keep = self._segments_clear(here, milestones, discs, static_radius)
         else:  # traced from the milestone, so that the goal itself must be in free space
-            keep = [i for i, node in enumerate(nodes)
-                    if self.segment_clear(self.node_xy[node], point, discs)]
+            keep = self._segments_clear(milestones, here, discs, self.radius_um)
         return nodes[keep].astype(np.int64), distances[keep].astype(float)
+
+    def _segments_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs, static_radius_um: float
+                        ) -> np.ndarray:
+        """:meth:`segment_clear` of each segment a[s]-b[s] (bool (k,)), in two compiled calls."""
+        clear = _segments_clear(self.clearance_um, self.resolution_um, a, b, static_radius_um)
+        if len(discs.xy_um):
+            reach = discs.radius_um + self.radius_um
+            clear &= ~_segments_hit_discs(a, b, np.ascontiguousarray(discs.xy_um, float), reach)
+        return clear
 
     def plan(self, start_um: np.ndarray, goal_um: np.ndarray, discs: Discs,
              open_edges: np.ndarray | None = None) -> np.ndarray | None:
