@@ -391,12 +391,12 @@ class PathFinder:
             reach = discs.radius_um + self.radius_um
             outside = np.linalg.norm(discs.xy_um - point, axis=1) >= reach
             discs = Discs(discs.xy_um[outside], discs.radius_um[outside])
-        here = np.repeat(np.asarray(point, float)[None, :], len(nodes), axis=0)
+        ends = np.repeat(np.asarray(point, float)[None, :], len(nodes), axis=0)
         milestones = np.ascontiguousarray(self.node_xy[nodes])
         if is_start:
-            keep = self._segments_clear(here, milestones, discs, static_radius)
+            keep = self._segments_clear(ends, milestones, discs, static_radius)
         else:  # traced from the milestone, so that the goal itself must be in free space
-            keep = self._segments_clear(milestones, here, discs, self.radius_um)
+            keep = self._segments_clear(milestones, ends, discs, self.radius_um)
         return nodes[keep].astype(np.int64), distances[keep].astype(float)
 
     def _segments_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs, static_radius_um: float
