@@ -185,19 +185,39 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
     uniform(-1, 1) draws for object i this tick; w_r applies to angles (rad) and to
     magnitudes (um/s^2), as in the paper. Returns nothing.
     """
+    _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
+          enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
+          res, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2,
+          travelled, _speeds(vel))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _speeds(vel):
+    speed_um_s = np.empty(vel.shape[0])
+    for j in range(vel.shape[0]):
+        speed_um_s[j] = math.hypot(vel[j, 0], vel[j, 1])
+    return speed_um_s
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
+          enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
+          res, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2,
+          travelled, speed_um_s):
+    """:func:`kinematics_step`, given ``speed_um_s`` = |vel| of every object, which it updates to
+    the new velocities' (a run of ticks computes each speed once: the hypot it had anyway)."""
     n = pos.shape[0]
     neighbours = np.empty(n, np.int64)
     stop_um = np.empty(n)
-    speed_um_s = np.empty(n)
     for j in range(n):
-        speed = math.hypot(vel[j, 0], vel[j, 1])
-        speed_um_s[j] = speed
+        speed = speed_um_s[j]
         stop_um[j] = speed * speed / (2.0 * a_max[j]) + speed * dt
     grid_x0, grid_y0, cell_um, columns, keys, order = _neighbour_grid(dt, pos, radius, a_max, s_max,
                                                                       stop_um)
     for i in range(n):
         if not enabled[i] or (bounded[i] and not _inside_box(box, pos[i, 0], pos[i, 1])):
             vel[i, 0] = vel[i, 1] = 0.0
+            speed_um_s[i] = 0.0
             acc[i, 0] = acc[i, 1] = 0.0
             omega[i] = 0.0
             continue
@@ -280,6 +300,7 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
             held = True
         # ---- obstacle-avoidance on the candidate velocity ----
         v1x, v1y, speed1 = _clamp2_norm(v0x + ax * dt, v0y + ay * dt, s_max[i])
+        speed_next = speed1  # |(v1x, v1y)|, kept with v1 below
         if speed1 > 0.0:
             look = speed1 * speed1 / (2.0 * amax) + speed1 * dt + 0.05 * radius[i]
             dx, dy = v1x / speed1, v1y / speed1
@@ -314,7 +335,7 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
                         if _path_clear(i, pos, radius, stop_um, neighbours, count, clear_map, res, bounded,
                                        box, wx / w, wy / w, wlook):
                             ax, ay = tx, ty
-                            v1x, v1y = wx, wy
+                            v1x, v1y, speed_next = wx, wy, w
                             found = True
                 if not found:
                     ax, ay = sx, sy
@@ -322,14 +343,17 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
                     # Braking never reverses the velocity.
                     if v1x * v0x + v1y * v0y <= 0.0:
                         v1x, v1y = 0.0, 0.0
+                    speed_next = math.hypot(v1x, v1y)
         # ---- integrate, eq. (1) ----
         nx = px + 0.5 * (v0x + v1x) * dt
         ny = py + 0.5 * (v0y + v1y) * dt
         if bounded[i] and not _inside_box(box, nx, ny):
             nx, ny, v1x, v1y, ax, ay = px, py, 0.0, 0.0, 0.0, 0.0
+            speed_next = 0.0
         travelled[i] += math.hypot(nx - px, ny - py)
         pos[i, 0], pos[i, 1] = nx, ny
         vel[i, 0], vel[i, 1] = v1x, v1y
+        speed_um_s[i] = speed_next
         if held:  # turning on the spot: keep the wish, so that Wander jitters it
             acc[i, 0], acc[i, 1] = adx, ady
         else:
@@ -354,11 +378,12 @@ def kinematics_ticks(count, dt, pos, theta, vel, omega, acc, a_max, s_max, alpha
     place; after tick t the first ``len(pos_out[t])`` objects' poses go to ``pos_out[t]`` and
     ``theta_out[t]``. One call for a run of ticks saves the 500 Hz loop's per-call overhead."""
     n_out = pos_out.shape[1]
+    speed_um_s = _speeds(vel)
     for t in range(count):
-        kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius,
-                        kind, enabled, bounded, box, allow_reverse, paths, path_len, path_node,
-                        path_radius, clear_map, res, wander_draws, first_draw + t, wander_rate_rad,
-                        wander_rate_um_s2, wander_strength_um_s2, travelled)
+        _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
+              enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius,
+              clear_map, res, wander_draws, first_draw + t, wander_rate_rad, wander_rate_um_s2,
+              wander_strength_um_s2, travelled, speed_um_s)
         for i in range(n_out):
             pos_out[t, i, 0] = pos[i, 0]
             pos_out[t, i, 1] = pos[i, 1]
