@@ -521,6 +521,17 @@ class SimulatedRig:
         return DepWorld(self.device, oem_xy, theta, scenario.oems.outer_diameter_um, params, rng,
                         friction, patches, free)
 
+    def warm_up(self, camera: bool) -> None:
+        """Before a wall-clock run: compile (or load from numba's cache) what the devices
+        compute, on throw-away inputs, and build the camera's renderer if ``camera``. A fresh
+        checkout compiles for about a second, which would trip the device timeouts."""
+        if isinstance(self.world, KinematicWorld):
+            KinematicWorld(self.device, np.zeros((1, 2)), np.zeros(1), 1.0).show_patterns(
+                np.zeros((1, 2)), np.zeros(1), 1.0)
+        self.optics.projector.camera_um_to_dmd(np.zeros((1, 2)))  # the failure truth's mapping
+        if camera:
+            self.camera.warm_up()
+
     def keep_time(self, period_s: float = 0.01) -> Callable[[], None]:
         """Wall-clock runs: advance the world with the clock on a thread of the rig's own,
         every ``period_s``, as a real sample moves on its own; returns the stop. (Lazily,

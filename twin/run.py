@@ -169,8 +169,8 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
     devices = Devices(rig.stage, rig.projector, rig.field,
                       pose_sensor=None if vision else rig.pose_sensor,
                       camera=rig.camera if vision else None)
-    if vision and realtime:
-        rig.camera.warm_up()
+    if realtime:
+        rig.warm_up(camera=vision)
     checks = None
     if scenario.faults:  # the twin misbehaves as the scenario says (hardware/faults.py)
         faults = FaultClock(list(scenario.faults), scheduler.clock_s, realtime,
