@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from scenarios.lens import distort_normalised
 from scenarios.rig import ProjectorGeometry
 
 
@@ -75,10 +76,8 @@ class CameraModel:
             return uv.copy()
         cx, cy = self.principal_px
         f = self.focal_px
-        normal = np.column_stack([(uv[:, 0] - cx) / f, (uv[:, 1] - cy) / f, np.ones(len(uv))])
-        projected, _ = cv2.projectPoints(normal, np.zeros(3), np.zeros(3), self.camera_matrix,
-                                         self.dist_coeffs)
-        return projected.reshape(-1, 2)
+        normal = np.column_stack([(uv[:, 0] - cx) / f, (uv[:, 1] - cy) / f])
+        return distort_normalised(normal, self.camera_matrix, self.dist_coeffs)
 
     def undistort_px(self, uv_px: np.ndarray) -> np.ndarray:
         """Observed pixels to undistorted pixels (OpenCV's iterative inverse)."""

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from scenarios.lens import distort_normalised
 from scenarios.rig import RigParameters
 from scenarios.schema import Scenario
 from twin.calibration.projector import ProjectorMapping
@@ -95,11 +96,8 @@ class LoopCalibration:
         if len(xy) == 0:
             return np.zeros((0, 2))
         uv = (xy - axis_um) / self.pixel_size_um
-        f = self.camera_matrix[0, 0]
-        normal = np.column_stack([uv / f, np.ones(len(uv))])
-        projected, _ = cv2.projectPoints(normal, np.zeros(3), np.zeros(3), self.camera_matrix,
-                                         self.dist_coeffs)
-        return projected.reshape(-1, 2)
+        return distort_normalised(uv / self.camera_matrix[0, 0], self.camera_matrix,
+                                  self.dist_coeffs)
 
     def map_to_dmd_px(self, xy_um: np.ndarray, axis_um: np.ndarray,
                       groups: np.ndarray | None = None) -> np.ndarray:
