@@ -529,6 +529,7 @@ class SimulatedRig:
             KinematicWorld(self.device, np.zeros((1, 2)), np.zeros(1), 1.0).show_patterns(
                 np.zeros((1, 2)), np.zeros(1), 1.0)
         self.optics.projector.camera_um_to_dmd(np.zeros((1, 2)))  # the failure truth's mapping
+        self.optics.camera.distort_px(np.zeros((1, 2)))  # the lens (the loop's calibration too)
         if camera:
             self.camera.warm_up()
 
