@@ -37,7 +37,9 @@ class KinematicsModule:
 
     def step_ticks(self, now_s: float, count: int, period_s: float) -> None:
         """``count`` steps, the first at ``now_s``, one each ``period_s`` (simulated time;
-        nothing else runs between them)."""
+        nothing else runs between them). A projector without pattern sequences gets each
+        tick's patterns in turn, all at the first tick's clock: right only for a device that
+        does not integrate anything between shows."""
         xy, theta, lit = self._advance(count)
         counts = lit.sum(axis=1)
         uv, pattern_theta = self._to_dmd(xy[lit], theta[lit], counts)
