@@ -83,3 +83,75 @@ def test_finish_ends_the_run_early():
 
     scheduler.add(Stopper(), 10.0)
     assert scheduler.run(10.0) == 0.3
+
+
+@dataclass
+class Counter:
+    """Counts its ticks; batched (``step_ticks``) unless wrapped in :class:`OneAtATime`."""
+
+    name: str = "kinematics"
+    count: int = 0
+    batches: list = field(default_factory=list)
+
+    def step(self, now_s):
+        self.count += 1
+
+    def step_ticks(self, now_s, count, period_s):
+        self.batches.append((now_s, count))
+        self.count += count
+
+
+@dataclass
+class OneAtATime:
+    inner: Counter
+    name: str = "kinematics"
+
+    def step(self, now_s):
+        self.inner.step(now_s)
+
+
+@dataclass
+class Watcher:
+    """Reads the counter at its own ticks, as perception reads the movers."""
+
+    counter: Counter
+    name: str = "watcher"
+    seen: list = field(default_factory=list)
+
+    def step(self, now_s):
+        self.seen.append((now_s, self.counter.count))
+
+
+def _run_counter(batched: bool) -> tuple[Counter, Watcher, Scheduler]:
+    scheduler = Scheduler(tick_hz=500.0)
+    counter = Counter()
+    watcher = Watcher(counter)
+    scheduler.add(watcher, 8.0)
+    scheduler.add(counter if batched else OneAtATime(counter), 500.0)
+    slow = Watcher(counter, name="slow")
+    scheduler.add(slow, 3.0)  # 3 Hz on a 500 Hz clock: its ticks fall between the watcher's
+
+    def mover():  # a process with its own timeouts, as stage planning has
+        while True:
+            yield scheduler.wait(0.37, priority=0)
+            scheduler.paused = not scheduler.paused
+
+    scheduler.add_process("mover", mover)
+    scheduler.run(10.0)
+    return counter, watcher, scheduler
+
+
+def test_batched_steps_give_what_one_step_a_tick_gives():
+    batched, batched_watch, batched_scheduler = _run_counter(batched=True)
+    single, single_watch, _ = _run_counter(batched=False)
+    # every other module sees the state that one step a tick would have left
+    assert batched_watch.seen == single_watch.seen
+    assert batched.count == single.count
+    assert batched_scheduler.timings["kinematics"].calls == single.count
+    # batches really happened, and none ran past another event: each ends before the next
+    # watcher tick (1/8 s), never across one
+    assert max(count for _, count in batched.batches) > 1
+    watcher_ticks = [round(t * 500) for t, _ in batched_watch.seen]
+    for start_s, count in batched.batches:
+        first, last = round(start_s * 500), round(start_s * 500) + count - 1
+        assert not any(first < tick <= last for tick in watcher_ticks)
