@@ -2,8 +2,10 @@
 
     python bench/sim_speed.py [SCENARIO] [--seed N] [--time-limit-s T] [--perception truth|vision]
 
-Prints the ratio (target: >= 10x real time for paper-simulation; project goal 50x)
-and the wall time of each module from timing.json.
+Prints the ratio (issue 11's targets: >= 50x for paper-simulation, >= 30x for
+paper-on-device on the DEP twin, >= 5x with vision; the project's goal 100x) and the
+wall time of each module from timing.json. To compare two commits side by side, use
+bench/compare_commits.py.
 """
 
 from __future__ import annotations
