@@ -358,8 +358,6 @@ class PathFinder:
         self.blocked_edge_ids(disc)
         if len(self.node_xy) > 1:
             self.segment_clear(self.node_xy[0], self.node_xy[1], disc)
-            self._segments_clear(self.node_xy[:1].copy(), self.node_xy[1:2].copy(), disc,
-                                 self.radius_um)
 
     def blocked_edges(self, discs: Discs) -> np.ndarray:
         """Bool mask of roadmap edges that the discs (inflated by the OEM radius) block."""
@@ -370,13 +368,8 @@ class PathFinder:
     def segment_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs,
                       static_radius_um: float | None = None) -> bool:
         radius = self.radius_um if static_radius_um is None else static_radius_um
-        if not _segment_clear(self.clearance_um, self.resolution_um, a[0], a[1], b[0], b[1],
-                              radius):
-            return False
-        if len(discs.xy_um) == 0:
-            return True
-        reach = discs.radius_um + self.radius_um
-        return not _segments_hit_discs(a[None], b[None], discs.xy_um, reach)[0]
+        return bool(self._segments_clear(np.asarray(a, float).reshape(1, 2),
+                                         np.asarray(b, float).reshape(1, 2), discs, radius)[0])
 
     def _links(self, point: np.ndarray, discs: Discs, is_start: bool) -> tuple[np.ndarray, np.ndarray]:
         k = min(self.connect_neighbours, len(self.node_xy))
