@@ -21,26 +21,27 @@ class ScenarioError(ValueError):
     """A scenario file that cannot be used; the message is one line naming file, field and fault."""
 
 
-def _model_at(path: tuple[Any, ...]) -> type[BaseModel] | None:
+def _model_at(root: type[BaseModel], path: tuple[Any, ...]) -> type[BaseModel] | None:
     """The pydantic model class that holds the field at ``path`` (dotted location)."""
-    model: type[BaseModel] = Scenario
+    model: type[BaseModel] = root
     for key in path:
         field = model.model_fields.get(str(key))
         if field is None:
             return None
         annotation = field.annotation
-        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-            model = annotation
-        else:
+        models = [a for a in (annotation, *getattr(annotation, "__args__", ()))
+                  if isinstance(a, type) and issubclass(a, BaseModel)]  # X or X | None
+        if not models:
             return None
+        model = models[0]
     return model
 
 
-def _describe(error: ErrorDetails) -> str:
+def _describe(root: type[BaseModel], error: ErrorDetails) -> str:
     loc = tuple(error["loc"])
     dotted = ".".join(str(part) for part in loc) or "(top level)"
     if error["type"] == "extra_forbidden":
-        parent = _model_at(loc[:-1])
+        parent = _model_at(root, loc[:-1])
         hint = ""
         if parent is not None:
             close = difflib.get_close_matches(str(loc[-1]), list(parent.model_fields), n=1)
@@ -64,32 +65,44 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
     return BUILTIN_DIR / f"{path.name}.toml"
 
 
+def validation_message(root: type[BaseModel], exc: ValidationError) -> str:
+    """One line for a failed validation of ``root``: the first error, and how many more."""
+    # An unknown key usually explains a missing one: report it first.
+    errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
+    more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
+    return f"{_describe(root, errors[0])}{more}"
+
+
 def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
     """Validate a parsed TOML mapping; raises :class:`ScenarioError` with one line."""
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        # An unknown key usually explains a missing one: report it first.
-        errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
-        more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
-        raise ScenarioError(f"{source}: {_describe(errors[0])}{more}") from None
+        raise ScenarioError(f"{source}: {validation_message(Scenario, exc)}") from None
+
+
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """The parsed TOML file; raises :class:`ScenarioError` with one line naming ``what``."""
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such {what}") from None
+    except IsADirectoryError:
+        raise ScenarioError(f"{path}: a directory, not a {what}") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{path}: not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: malformed TOML: {exc}") from None
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Read and validate a scenario file; raises :class:`ScenarioError` with one line."""
     path = resolve_scenario_path(name_or_path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such scenario file") from None
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise ScenarioError(f"{path}: not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: malformed TOML: {exc}") from None
+    data = read_toml(path, "scenario file")
     scenario = parse_scenario(data, str(path))
     scenario._source_dir = str(path.resolve().parent)
     return scenario
