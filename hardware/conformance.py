@@ -58,14 +58,21 @@ def check_camera(camera: Camera) -> list[str]:
     return failures
 
 
-def check_stage(stage: XYStage, wait_s: Callable[[float], None]) -> list[str]:
+def check_stage(stage: XYStage, wait_s: Callable[[float], None], step_um: float | None = None
+                ) -> list[str]:
+    """``step_um``: move only this far from where the stage is (inside its limits), as on a
+    rig with a sample; else to near the middle of the limits."""
     failures = []
     x0, y0, x1, y1 = stage.get_limits_um()
     if not (x0 < x1 and y0 < y1):
         failures.append(f"stage: limits {(x0, y0, x1, y1)} are empty")
         return failures
     home = stage.get_position_um()
-    target = ((x0 + x1) / 2 + 0.1 * (x1 - x0) * 0.5, (y0 + y1) / 2)
+    if step_um is None:
+        target = ((x0 + x1) / 2 + 0.1 * (x1 - x0) * 0.5, (y0 + y1) / 2)
+    else:
+        step = step_um if home[0] + step_um <= x1 else -step_um
+        target = (float(np.clip(home[0] + step, x0, x1)), float(np.clip(home[1], y0, y1)))
     for goal in (target, home):
         duration = stage.set_position_um(*goal)
         if not duration >= 0:
@@ -87,22 +94,25 @@ def check_stage(stage: XYStage, wait_s: Callable[[float], None]) -> list[str]:
     return failures
 
 
-def check_projector(projector: Projector) -> list[str]:
+def check_projector(projector: Projector, show_light: bool = True) -> list[str]:
+    """``show_light`` False: only blank images are shown (the refusals show nothing)."""
     failures = []
     width, height = projector.get_resolution_px()
     if not (width > 0 and height > 0):
         failures.append(f"projector: resolution {(width, height)} is empty")
         return failures
     projector.show_patterns_px(np.zeros((0, 2)), np.zeros(0), 10.0)
-    projector.show_patterns_px(np.array([[width / 2, height / 2]]), np.zeros(1), 10.0)
+    if show_light:
+        projector.show_patterns_px(np.array([[width / 2, height / 2]]), np.zeros(1), 10.0)
     if not _expect_value_error(lambda: projector.show_patterns_px(np.zeros((2, 3)), np.zeros(2), 10.0)):
         failures.append("projector: patterns of the wrong shape are accepted")
     if not _expect_value_error(lambda: projector.show_patterns_px(np.zeros((1, 2)), np.zeros(1), -1.0)):
         failures.append("projector: a negative pattern radius is accepted")
     projector.show_patterns_px(np.zeros((0, 2)), np.zeros(0), 10.0)
-    mask = np.zeros((height, width), bool)
-    mask[height // 2, width // 2] = True
-    projector.show_image(mask)
+    if show_light:
+        mask = np.zeros((height, width), bool)
+        mask[height // 2, width // 2] = True
+        projector.show_image(mask)
     if not _expect_value_error(lambda: projector.show_image(np.zeros((height + 1, width), bool))):
         failures.append("projector: an image of the wrong size is accepted")
     projector.show_image(np.zeros((height, width), bool))
@@ -119,13 +129,15 @@ def check_calibration_filter(light_filter: CalibrationFilter) -> list[str]:
     return failures
 
 
-def check_field_generator(field: FieldGenerator) -> list[str]:
+def check_field_generator(field: FieldGenerator, switch_on: bool = True) -> list[str]:
+    """``switch_on`` False: the output is only switched off (a rig with a sample)."""
     failures = []
-    for on in (True, False):
+    for on in (True, False) if switch_on else (False,):
         field.set_output(on)
         if field.get_output() is not on:
             failures.append(f"field generator: output does not read back {on}")
-    field.set_output(True)
+    if switch_on:
+        field.set_output(True)
     field.emergency_off()
     if field.get_output() is not False:
         failures.append("field generator: emergency_off leaves the output on")

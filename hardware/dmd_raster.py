@@ -111,9 +111,19 @@ def _centres(lit: np.ndarray, radius_px: float) -> list[tuple[float, float]]:
                     if all(np.hypot(c[0] - wx, c[1] - wy) >= radius_px / 2 for wx, wy in whole)]
 
 
+def ring_radius_px(lit: np.ndarray, radius_hint_px: float) -> float:
+    """The rings' radius: from the bounding boxes of the blobs that are one ring (within 10 %
+    of the hint), else the hint."""
+    count, _labels, stats, _centroids = cv2.connectedComponentsWithStats(lit, connectivity=8)
+    sizes = [(w - 1) / 2 for _x, _y, w, h, _a in stats[1:count]
+             if abs(w - h) <= 2 and abs((w - 1) / 2 - radius_hint_px) <= 0.1 * radius_hint_px]
+    return float(np.median(sizes)) if sizes else radius_hint_px
+
+
 def find_rings(image: np.ndarray, radius_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """(uv (n, 2) DMD px, theta (n,) rad) of the whole ring patterns in a DMD image, ordered
-    by v then u. Centres come to within a pixel, orientations to about 1/radius rad."""
+    """(uv (n, 2) DMD px, theta (n,) rad) of the whole ring patterns of radius ``radius_px``
+    in a DMD image, ordered by v then u. Centres come to within a pixel, orientations to
+    about 1/radius rad."""
     lit = (np.asarray(image) > 0).astype(np.uint8)  # 0 or 1
     centres = _centres(lit, radius_px)
     if not centres:

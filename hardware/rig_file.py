@@ -69,6 +69,9 @@ class MicroManagerConfig(_Model):
                                        "often (an HDMI DMD refreshes at 60 Hz)")
     frame_interval_ms: PositiveFloat = Field(125.0, description="the twin's camera: one frame "
                                              "of its continuous acquisition every this often")
+    stage_speed_mm_s: PositiveFloat = Field(2.0, description="a real stage's speed: the expected "
+                                            "duration of a move (the loop waits that long, then polls)")
+    stage_settle_s: Annotated[float, Field(ge=0)] = 0.05
     timeout_ms: Annotated[int, Field(gt=0)] = 2000
 
     @model_validator(mode="after")

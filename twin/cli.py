@@ -7,6 +7,7 @@
     oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
     oemtwin dataset SCENARIO --frames N [--time T] [--first-seed S] --out DIR
     oemtwin detect IMAGE --scenario SCENARIO [--calibration FILE]
+    oemtwin check-rig RIG [--stage-step-um S]
 
 SCENARIO is a TOML file or the name of a built-in scenario (``paper-simulation``,
 ``paper-on-device``, ``smoke``). Bad input exits with status 2 and one line on stderr;
@@ -19,6 +20,8 @@ import argparse
 import json
 import os
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import NoReturn
 
@@ -76,6 +79,11 @@ def _parser() -> argparse.ArgumentParser:
     data.add_argument("--time", type=float, default=0.0, help="simulated seconds into each run")
     data.add_argument("--first-seed", type=int, default=0)
     data.add_argument("--out", type=Path, required=True)
+    check = sub.add_parser("check-rig", help="open each device of a rig file and run the checks "
+                           "that are safe with a sample (the field stays off); prints a table")
+    check.add_argument("rig", type=Path)
+    check.add_argument("--stage-step-um", type=float, default=50.0,
+                       help="how far the stage moves (and back) (default 50)")
     detect = sub.add_parser("detect", help="find OEMs in a brightfield image; prints JSON")
     detect.add_argument("image", type=Path)
     detect.add_argument("--scenario", required=True,
@@ -107,6 +115,9 @@ def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "detect":
         return _detect(args.image, args.scenario, args.calibration)
+    if args.command == "check-rig":
+        _positive("--stage-step-um", args.stage_step_um)
+        return _check_rig(args.rig, args.stage_step_um)
     scenario = load_scenario(args.scenario)
     if getattr(args, "perception", None) is not None:
         scenario = scenario.model_copy(update={"perception": args.perception})
@@ -199,6 +210,43 @@ def realtime_summary(timing: dict) -> str:
             parts.append(f"{name} {t['achieved_rate_hz']:.1f} Hz (p99 lag "
                          f"{t['p99_lag_s'] * 1e3:.2f} ms{missed})")
     return f"{timing['run_wall_s']:.1f} wall s: " + "; ".join(parts)
+
+
+def wall_clock() -> Callable[[], float]:
+    """Seconds since now, on the monotonic clock: a rig's clock outside a run."""
+    start = time.monotonic()
+    return lambda: time.monotonic() - start
+
+
+def _check_rig(path: Path, stage_step_um: float) -> int:
+    """``oemtwin check-rig``: a row per device; 0 when every check passed, 1 otherwise."""
+    from hardware.check_rig import check_rig
+    from hardware.interfaces import DeviceError
+    from hardware.rig import open_rig
+    from hardware.rig_file import load_rig_file
+
+    rig_file = load_rig_file(path)
+    scenario = load_scenario(rig_file.scenario_ref())
+    try:
+        rig = open_rig(rig_file, scenario, rig_file.seed, wall_clock())
+    except DeviceError as exc:
+        print(f"oemtwin: {path}: {exc}; the field is off", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        rows, timings = check_rig(rig, rig_file.devices.model_dump(), stage_step_um)
+    finally:
+        rig.close()
+    print(f"{'device':<20}{'backend':<14}result")
+    for row in rows:
+        print(f"{row.device:<20}{row.backend:<14}{'pass' if row.passed else 'FAIL: ' + '; '.join(row.failures)}")
+    names = {"frame_interval_ms": "frame interval {} ms", "stage_move_and_settle_s":
+             "stage move and settle {} s", "slm_update_ms": "SLM update {} ms",
+             "ring_raster_ms": "ring raster {} ms"}
+    print("; ".join(names[k].format(v) for k, v in timings.items()))
+    failed = sum(not row.passed for row in rows)
+    print(f"oemtwin: {rig_file.name}: {len(rows) - failed} of {len(rows)} devices passed; the "
+          "field is off", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _with_calibration(scenario: Scenario, value: str) -> Scenario:
