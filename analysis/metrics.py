@@ -31,18 +31,21 @@ def table_one_metrics(record: dict[str, Any]) -> dict[str, Any]:
             failure_rates[cause] = failure_rates.get(cause, 0.0) + 100.0 / n
     queries = record["pathfinding"]["queries"]
     failures = record["pathfinding"]["failures"]
-    displacement_mm = sum(oem["displacement_um"] for oem in oems) / 1000.0
+    # the rig's truth; a real rig has none, and vision may take debris for one more OEM
+    known = [oem["displacement_um"] for oem in oems if oem["displacement_um"] is not None]
+    displacement_mm = sum(known) / 1000.0
     time_s = float(record["task_time_s"])
     speed = displacement_mm / time_s if time_s > 0 else 0.0
+    measured = bool(known) or not oems
     return {
         "task_success_rate": round(100.0 * successes / n, 6) if n else 0.0,
         "task_failure_rate": round(100.0 * (n - successes) / n, 6) if n else 0.0,
         "failure_rates": {k: round(v, 6) for k, v in failure_rates.items()},
         "pathfinding_success_rate": round(100.0 * (queries - failures) / queries, 6)
         if queries else 0.0,
-        "displacement_mm": round(displacement_mm, 6),
+        "displacement_mm": round(displacement_mm, 6) if measured else None,
         "time_s": round(time_s, 6),
-        "speed_of_oems_mm_s": round(speed, 9),
+        "speed_of_oems_mm_s": round(speed, 9) if measured else None,
         "speed_per_oem_mm_s": round(speed / n, 9) if n else 0.0,
         "out_of_fov_confirmed": _out_of_fov_confirmed(oems),
         "tracking_accuracy": (record.get("vision") or {}).get("tracking_accuracy"),

@@ -33,7 +33,8 @@ def main() -> None:
     args = parser.parse_args()
     cv2.setNumThreads(1)
     scenario = load_scenario("paper-on-device").model_copy(update={"perception": "vision"})
-    scheduler, rig, controller, _ = assemble(scenario, 0)
+    scheduler, rig, controller, _, _ = assemble(scenario, 0)
+    assert rig is not None
     scheduler.run(20.0)  # past the survey: M built, OEMs tracked
     vision = controller.vision
     assert vision is not None

@@ -63,36 +63,43 @@ def require_labels(core: Any, labels: dict[str, str], source: str) -> None:
 
 
 class MMCamera(Camera):
-    """The newest frame of a continuous sequence acquisition; ``snap`` waits for a frame
-    newer than the one it gave last, at most ``timeout_s``."""
+    """Frames of a continuous sequence acquisition: ``snap`` gives the newest frame that it
+    has not given before, waiting for one at most ``timeout_s``. After ``scene_moved()`` (the
+    stage came to rest) it waits for the second frame to complete after that, since the
+    frame in progress then began while the stage still moved."""
 
     def __init__(self, core: Any, label: str, clock_s: Callable[[], float], timeout_s: float) -> None:
         self._core = core
         self._label = label
         self._clock_s = clock_s
         self._timeout_s = timeout_s
-        self._last_number: str | None = None
+        self._last_number = -1  # the frame that snap gave last
+        self._moved_number = -2  # the newest frame when the scene last moved
+        self._newest: tuple[np.ndarray, Any] | None = None  # the newest frame popped
+        self._running = False
         self._start_s = 0.0
         self._lock = threading.Lock()
         _call(f"camera {label!r}", core.setCameraDevice, label)
 
     def _ensure_running(self) -> None:
         if not self._core.isSequenceRunning(self._label):
-            if self._last_number is not None:
+            if self._running:
                 raise DeviceError(f"camera {self._label!r}: the sequence acquisition stopped")
             self._start_s = self._clock_s()
             _call(f"camera {self._label!r}", self._core.startContinuousSequenceAcquisition, 0.0)
+            self._running = True
 
     def snap(self) -> Frame:
         with self._lock:
             self._ensure_running()
             deadline = time.monotonic() + self._timeout_s
+            wanted = max(self._last_number + 1, self._moved_number + 2)
             while True:
-                if self._core.getRemainingImageCount() > 0:
-                    image, metadata = _call(f"camera {self._label!r}", self._core.getLastImageAndMD)
-                    number = metadata.get("ImageNumber")
-                    if number != self._last_number:
-                        break
+                self._drain()
+                if self._newest is not None and int(self._newest[1].get("ImageNumber", -1)) >= wanted:
+                    image, metadata = self._newest
+                    number = int(metadata.get("ImageNumber", -1))
+                    break
                 if not self._core.isSequenceRunning(self._label):
                     raise DeviceError(f"camera {self._label!r}: the sequence acquisition stopped")
                 if time.monotonic() > deadline:
@@ -103,6 +110,19 @@ class MMCamera(Camera):
             elapsed = metadata.get("ElapsedTime-ms")
             stamp = self._start_s + float(elapsed) / 1e3 if elapsed is not None else self._clock_s()
             return Frame(np.asarray(image).astype(np.uint16, copy=False), stamp, self.get_exposure_ms())
+
+    def _drain(self) -> None:
+        """Pop every frame that has arrived, keeping the newest: each frame is copied once,
+        and polling an empty buffer copies nothing."""
+        while self._core.getRemainingImageCount() > 0:
+            self._newest = _call(f"camera {self._label!r}", self._core.popNextImageAndMD)
+
+    def scene_moved(self) -> None:
+        """The scene has just changed at once (a stage move ended): frames begun before are stale."""
+        with self._lock:
+            self._drain()
+            if self._newest is not None:
+                self._moved_number = int(self._newest[1].get("ImageNumber", -1))
 
     def get_shape_px(self) -> tuple[int, int]:
         return int(self._core.getImageHeight()), int(self._core.getImageWidth())
@@ -134,6 +154,8 @@ class MMXYStage(XYStage):
         self._box = box_um
         self._speed_um_s = speed_um_s
         self._settle_s = settle_s
+        self._moving = False
+        self.on_rest: Callable[[], None] = lambda: None  # called once as each move ends
         _call(f"stage {label!r}", core.setXYStageDevice, label)
 
     def get_position_um(self) -> tuple[float, float]:
@@ -146,11 +168,16 @@ class MMXYStage(XYStage):
             raise ValueError(f"stage target ({x_um:.1f}, {y_um:.1f}) um is outside the travel box "
                              f"{self._box}")
         here = np.asarray(self.get_position_um())
+        self._moving = True
         _call(f"stage {self._label!r}", self._core.setXYPosition, self._label, float(x_um), float(y_um))
         return float(np.hypot(*(np.array([x_um, y_um]) - here))) / self._speed_um_s + self._settle_s
 
     def is_busy(self) -> bool:
-        return bool(_call(f"stage {self._label!r}", self._core.deviceBusy, self._label))
+        busy = bool(_call(f"stage {self._label!r}", self._core.deviceBusy, self._label))
+        if not busy and self._moving:
+            self._moving = False
+            self.on_rest()
+        return busy
 
     def get_limits_um(self) -> tuple[float, float, float, float]:
         return self._box
@@ -158,23 +185,35 @@ class MMXYStage(XYStage):
 
 class MMSLMProjector(Projector):
     """The DMD as a Micro-Manager SLM: ring patterns rasterised into its image
-    (:mod:`hardware.dmd_raster`), sent at most ``rate_hz`` times a second. Patterns that
-    come sooner wait for the next call after the interval; a blank or a whole image
-    (calibration) is sent at once."""
+    (:mod:`hardware.dmd_raster`) and sent by a thread of its own at most ``rate_hz`` times a
+    second, the newest patterns each time: the control loop never waits for the device.
+    A blank goes out at once; a whole image (calibration) is sent before ``show_image``
+    returns. A send that failed, or that has not finished ``timeout_s`` after it was due,
+    raises at the next call."""
 
-    def __init__(self, core: Any, label: str, rate_hz: float, clock_s: Callable[[], float]) -> None:
+    def __init__(self, core: Any, label: str, rate_hz: float, clock_s: Callable[[], float],
+                 timeout_s: float = 1.0) -> None:
         self._core = core
         self._label = label
         self._interval_s = 1.0 / rate_hz
-        self._clock_s = clock_s
+        self._timeout_s = timeout_s
         self._width = int(_call(f"projector {label!r}", core.getSLMWidth, label))
         self._height = int(_call(f"projector {label!r}", core.getSLMHeight, label))
         self._image = np.zeros((self._height, self._width), np.uint8)
-        self._last_send_s = -np.inf
+        self._device_lock = threading.Lock()  # one send at a time
+        self._wake = threading.Condition()
+        self._request: tuple[np.ndarray, np.ndarray, float] | None = None  # newest unsent
+        self._requested_at = 0.0  # time.monotonic() of the oldest unsent request
+        self._shown_blank = False
+        self._error: DeviceError | None = None
+        self._stop = False
+        self._last_send = -np.inf
         self.sends = 0
-        self.deferred = 0
+        self.superseded = 0
         self.raster_s = 0.0
         self.send_s = 0.0
+        self._thread = threading.Thread(target=self._send_loop, name=f"oemtwin-slm-{label}", daemon=True)
+        self._thread.start()
 
     def get_resolution_px(self) -> tuple[int, int]:
         return self._width, self._height
@@ -185,7 +224,39 @@ class MMSLMProjector(Projector):
         _call(f"projector {self._label!r}", self._core.displaySLMImage, self._label)
         self.send_s += time.perf_counter() - started
         self.sends += 1
-        self._last_send_s = self._clock_s()
+        self._last_send = time.monotonic()
+
+    def _send_loop(self) -> None:
+        while True:
+            with self._wake:
+                while self._request is None and not self._stop:
+                    self._wake.wait()
+                if self._stop:
+                    return
+                blank = self._request is not None and len(self._request[0]) == 0
+            if not blank:  # the device's rate; newer patterns replace the waiting ones
+                time.sleep(max(0.0, self._last_send + self._interval_s - time.monotonic()))
+            with self._wake:
+                request, self._request = self._request, None
+            if request is None:
+                continue
+            uv, theta, radius = request
+            try:
+                with self._device_lock:
+                    started = time.perf_counter()
+                    rasterise_rings((self._height, self._width), uv, theta, radius, out=self._image)
+                    self.raster_s += time.perf_counter() - started
+                    self._send()
+            except DeviceError as exc:
+                self._error = exc
+                return
+
+    def _raise_pending(self) -> None:
+        if self._error is not None:
+            raise self._error
+        if self._request is not None and time.monotonic() - self._requested_at > \
+                self._interval_s + self._timeout_s:
+            raise DeviceTimeout(f"projector {self._label!r}: an SLM image is {self._timeout_s} s late")
 
     def show_patterns_px(self, uv_px: np.ndarray, theta_rad: np.ndarray, radius_px: float) -> None:
         uv_px = np.asarray(uv_px, float)
@@ -195,26 +266,46 @@ class MMSLMProjector(Projector):
                              f"{theta_rad.shape}")
         if not radius_px >= 0:
             raise ValueError(f"pattern radius must not be negative (got {radius_px} px)")
-        if len(uv_px) and self._clock_s() - self._last_send_s < self._interval_s:
-            self.deferred += 1
-            return
-        started = time.perf_counter()
-        rasterise_rings((self._height, self._width), uv_px, theta_rad, radius_px, out=self._image)
-        self.raster_s += time.perf_counter() - started
-        self._send()
+        with self._wake:
+            self._raise_pending()
+            blank = len(uv_px) == 0
+            if blank and self._shown_blank and self._request is None:
+                return  # the DMD is dark already
+            self._shown_blank = blank
+            if self._request is None:
+                self._requested_at = time.monotonic()
+            else:
+                self.superseded += 1
+            self._request = (uv_px.copy(), theta_rad.copy(), float(radius_px))
+            self._wake.notify()
 
     def show_image(self, mask: np.ndarray) -> None:
         mask = np.asarray(mask)
         if mask.shape != (self._height, self._width):
             raise ValueError(f"a DMD image must be {self._height} x {self._width} (rows x columns), "
                              f"got {mask.shape}")
-        np.multiply(mask.astype(bool), 255, out=self._image, casting="unsafe")
-        self._send()
+        with self._wake:
+            self._raise_pending()
+            self._request = None
+            self._shown_blank = not mask.any()
+        with self._device_lock:
+            np.multiply(mask.astype(bool), 255, out=self._image, casting="unsafe")
+            self._send()
+
+    def close(self) -> None:
+        """The sender stopped, the DMD dark."""
+        with self._wake:
+            self._stop = True
+            self._wake.notify()
+        self._thread.join(timeout=self._timeout_s)
+        with self._device_lock:
+            self._image.fill(0)
+            self._send()
 
     def timing(self) -> dict[str, Any]:
-        """What timing.json reports: sends, deferred pattern sets, mean costs (ms)."""
+        """What timing.json reports: sends, superseded pattern sets, mean costs (ms)."""
         return {"rate_limit_hz": round(1.0 / self._interval_s, 3), "sends": self.sends,
-                "deferred_pattern_sets": self.deferred,
+                "superseded_pattern_sets": self.superseded,
                 "mean_send_ms": round(1e3 * self.send_s / self.sends, 4) if self.sends else None,
                 "mean_raster_ms": round(1e3 * self.raster_s / max(self.sends, 1), 4)}
 

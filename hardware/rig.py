@@ -148,8 +148,12 @@ def _open(rig_file: RigFile, twin: SimulatedRig | None, clock_s: Callable[[], fl
         description["micromanager"] = {"config": m.config, **{k: v for k, v in roles.items() if v}}
     camera = _camera(rig_file, twin, core, clock_s, camera_timeout_s, closers)
     stage = _stage(rig_file, twin, core)
-    projector = _projector(rig_file, twin, core, clock_s)
+    projector = _projector(rig_file, twin, core, clock_s, closers)
     light_filter = _filter(rig_file, twin, core)
+    from hardware.micromanager import MMCamera, MMXYStage
+
+    if isinstance(stage, MMXYStage) and isinstance(camera, MMCamera):
+        stage.on_rest = camera.scene_moved  # no frame begun during a move counts as after it
     return OpenRig(camera, stage, projector, field_generator, light_filter, twin, description,
                    closers, core)
 
@@ -189,7 +193,7 @@ def _stage(rig_file: RigFile, twin: SimulatedRig | None, core: Any) -> XYStage:
 
 
 def _projector(rig_file: RigFile, twin: SimulatedRig | None, core: Any,
-               clock_s: Callable[[], float]) -> Projector:
+               clock_s: Callable[[], float], closers: list[Callable[[], None]]) -> Projector:
     if rig_file.devices.projector == "twin":
         assert twin is not None
         return twin.projector
@@ -197,7 +201,9 @@ def _projector(rig_file: RigFile, twin: SimulatedRig | None, core: Any,
 
     m = rig_file.micromanager
     assert m is not None and m.slm is not None
-    return MMSLMProjector(core, m.slm, m.slm_rate_hz, clock_s)
+    projector = MMSLMProjector(core, m.slm, m.slm_rate_hz, clock_s, m.timeout_ms / 1e3)
+    closers.append(projector.close)
+    return projector
 
 
 def _filter(rig_file: RigFile, twin: SimulatedRig | None, core: Any) -> CalibrationFilter | None:

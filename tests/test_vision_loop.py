@@ -12,7 +12,8 @@ from twin.run import assemble, run_scenario
 
 def test_vision_runs_without_the_ground_truth_sensor():
     scenario = load_scenario("paper-on-device").model_copy(update={"perception": "vision"})
-    scheduler, rig, controller, _ = assemble(scenario, 1)
+    scheduler, rig, controller, _, _ = assemble(scenario, 1)
+    assert rig is not None
     assert controller.devices.pose_sensor is None and controller.devices.camera is rig.camera
     scheduler.run(5.0)
     # The survey stitched M from frames: it holds the device's edge band, as the truth does.

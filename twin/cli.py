@@ -1,7 +1,7 @@
 """The ``oemtwin`` command line.
 
     oemtwin run SCENARIO [--seed N] [--out DIR] [--realtime [--fifo]] [--time-limit-s T] [--perception P]
-                         [--calibration C]
+                         [--calibration C] [--rig RIG]
     oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR [--perception P] [--calibration C]
     oemtwin calibrate SCENARIO [--seed N] [--out calibration.json]
     oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
@@ -54,6 +54,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="override the scenario's perception")
     run.add_argument("--calibration", default=None, metavar="C",
                      help="override the scenario's calibration: nominal, measure, truth or a file")
+    run.add_argument("--rig", type=Path, default=None,
+                     help="a rig file: the devices to drive (default: the twin in process)")
     sweep = sub.add_parser("sweep", help="run seeds 0..N-1 in parallel and print Table I")
     sweep.add_argument("scenario")
     sweep.add_argument("--repeats", type=int, required=True)
@@ -143,9 +145,24 @@ def _main(argv: list[str] | None) -> int:
         if args.fifo and not args.realtime:
             print("oemtwin: --fifo needs --realtime", file=sys.stderr)
             return EXIT_BAD_INPUT
-        record = run_scenario(scenario, args.seed, out, realtime=args.realtime,
-                              progress=not args.quiet, time_limit_s=args.time_limit_s,
-                              fifo=args.fifo)
+        rig_file = None
+        if args.rig is not None:
+            from hardware.rig_file import load_rig_file
+
+            rig_file = load_rig_file(args.rig)
+            if not args.realtime and (rig_file.uses("micromanager") or rig_file.uses("visa")):
+                print(f"oemtwin: --rig {args.rig}: its devices keep wall-clock time; add --realtime",
+                      file=sys.stderr)
+                return EXIT_BAD_INPUT
+        from hardware.interfaces import DeviceError
+
+        try:
+            record = run_scenario(scenario, args.seed, out, realtime=args.realtime,
+                                  progress=not args.quiet, time_limit_s=args.time_limit_s,
+                                  fifo=args.fifo, rig_file=rig_file)
+        except DeviceError as exc:
+            print(f"oemtwin: {args.rig}: {exc}; the field is off", file=sys.stderr)
+            return EXIT_BAD_INPUT
         timing = record.pop("_timing")
         print(json.dumps(record["metrics"], indent=2, sort_keys=True))
         if args.realtime:

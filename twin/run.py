@@ -25,6 +25,8 @@ from hardware.faults import (
     FaultyStage,
     module_fault,
 )
+from hardware.rig import OpenRig, open_rig
+from hardware.rig_file import RigFile
 from hardware.simulated import SimulatedRig
 from scenarios import Scenario, ScenarioError, scenario_sha256
 from scenarios.schema import CALIBRATION_SOURCES
@@ -143,36 +145,79 @@ def loop_calibration(scenario: Scenario, seed: int, rig: SimulatedRig,
     return calibration, files, summary
 
 
-def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bool = False
-             ) -> tuple[Scheduler, SimulatedRig, Controller, dict[int, dict[str, Any]]]:
-    """The scheduler, the simulated rig and the control loop of one run, wired together.
+def _sensed_by_twin(rig_file: RigFile | None) -> bool:
+    """Whether what the loop senses and moves is the twin's (its truth then scores the run)."""
+    if rig_file is None:
+        return True
+    d = rig_file.devices
+    served = rig_file.micromanager is not None and rig_file.micromanager.config == "twin"
+    return all(b == "twin" or (b == "micromanager" and served) for b in (d.camera, d.stage, d.projector))
 
-    The returned dict fills with the rig's truth about each OEM at the moment the
-    loop declares it failed (for scoring the loop's decision). The controller's
-    ``calibration_files`` and ``calibration_summary`` hold what
-    :func:`loop_calibration` gave.
+
+def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bool = False,
+             rig_file: RigFile | None = None
+             ) -> tuple[Scheduler, SimulatedRig | None, Controller, dict[int, dict[str, Any]], OpenRig | None]:
+    """The scheduler, the simulated rig, the control loop of one run wired together, and
+    the devices that a rig file opened (None without one).
+
+    The simulated rig is None when the loop's devices are not the twin's (a real rig):
+    nothing then scores the run against truth. The returned dict fills with the rig's
+    truth about each OEM at the moment the loop declares it failed (for scoring the loop's
+    decision). The controller's ``calibration_files`` and ``calibration_summary`` hold
+    what :func:`loop_calibration` gave.
     """
     scheduler = Scheduler(tick_hz=scenario.engine.tick_hz, realtime=realtime,
                           workers=scenario.realtime.workers,
                           module_timeout_s=scenario.realtime.module_timeout_s)
-    # The twin keeps the loop's clock: simulated time, or the wall clock in a realtime run.
-    rig = SimulatedRig(scenario, seed, clock_s=scheduler.clock_s)
     vision = scenario.perception == "vision"
-    if not vision and rig.parameters.camera_rotation_rad != 0.0:
+    opened: OpenRig | None = None
+    if rig_file is None:
+        # The twin keeps the loop's clock: simulated time, or the wall clock in a realtime run.
+        rig: SimulatedRig | None = SimulatedRig(scenario, seed, clock_s=scheduler.clock_s)
+        assert rig is not None
+        devices = Devices(rig.stage, rig.projector, rig.field,
+                          pose_sensor=None if vision else rig.pose_sensor,
+                          camera=rig.camera if vision else None)
+    else:
+        opened = open_rig(rig_file, scenario, seed, scheduler.clock_s,
+                          camera_timeout_s=scenario.realtime.camera_timeout_s)
+        rig = opened.twin if _sensed_by_twin(rig_file) else None
+        if not vision and rig is None:
+            opened.close()
+            raise ScenarioError(f"rig {rig_file.name!r}: truth perception needs the twin's camera, "
+                                "stage and DMD; use --perception vision")
+        devices = Devices(opened.stage, opened.projector, opened.field,
+                          pose_sensor=None if vision or rig is None else rig.pose_sensor,
+                          camera=opened.camera if vision else None)
+    try:
+        controller, failure_truth = _wire(scenario, seed, realtime, progress, scheduler, rig,
+                                          devices, vision)
+    except BaseException:
+        if opened is not None:
+            opened.close()
+        raise
+    return scheduler, rig, controller, failure_truth, opened
+
+
+def _wire(scenario: Scenario, seed: int, realtime: bool, progress: bool, scheduler: Scheduler,
+          rig: SimulatedRig | None, devices: Devices, vision: bool
+          ) -> tuple[Controller, dict[int, dict[str, Any]]]:
+    if rig is not None and not vision and rig.parameters.camera_rotation_rad != 0.0:
         raise ScenarioError(f"scenario {scenario.name!r}: truth perception reports OEMs in the "
                             "device's frame, so optics.camera_rotation_rad must be 0 (the loop's map "
                             "has the camera's axes)")
     say = (lambda message: print(f"calibration: {message}", file=sys.stderr)) if progress else \
         (lambda _message: None)
-    calibration, files, summary = loop_calibration(scenario, seed, rig, say)
-    # The loop gets the ground-truth sensor only when the scenario asks for it.
-    devices = Devices(rig.stage, rig.projector, rig.field,
-                      pose_sensor=None if vision else rig.pose_sensor,
-                      camera=rig.camera if vision else None)
-    if realtime:
+    if rig is not None:
+        calibration, files, summary = loop_calibration(scenario, seed, rig, say)
+    else:
+        calibration, files, summary = _rig_calibration(scenario)
+    if realtime and rig is not None:
         rig.warm_up(camera=vision)
     checks = None
     if scenario.faults:  # the twin misbehaves as the scenario says (hardware/faults.py)
+        if rig is None:
+            raise ScenarioError(f"scenario {scenario.name!r}: injected faults need the twin")
         faults = FaultClock(list(scenario.faults), scheduler.clock_s, realtime,
                             scenario.realtime.camera_timeout_s)
         rig.fault_clock = faults  # type: ignore[attr-defined]
@@ -185,7 +230,7 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
     def score_failure(row: dict[str, Any]) -> None:
         # The loop's OEM k is scored as the rig's OEM k; a loop OEM with no true one (vision
         # took something else for an OEM) has no truth to score against.
-        if row["event"] == "failure" and row["oem"] < len(rig.world.oem_xy_um):
+        if rig is not None and row["event"] == "failure" and row["oem"] < len(rig.world.oem_xy_um):
             failure_truth[row["oem"]] = rig.oem_truth(row["oem"])
 
     controller = Controller(scenario, seed, devices, scheduler, progress=progress,
@@ -193,17 +238,32 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
                             module_fault=checks)
     controller.calibration_files = files
     controller.calibration_summary = summary
-    if vision:
+    if vision and rig is not None:
         controller.vision_score = VisionScore(rig, scenario.oems.outer_diameter_um / 2,
                                               rig.optics.camera.pixel_size_um)
         controller.perception_listeners.append(controller.vision_score)
     controller.attach()
-    return scheduler, rig, controller, failure_truth
+    return controller, failure_truth
+
+
+def _rig_calibration(scenario: Scenario) -> tuple[LoopCalibration, dict[str, str], dict[str, Any]]:
+    """A real rig's calibration: the scenario's nominal values or a calibration file (there
+    is no truth to measure errors against)."""
+    if scenario.calibration == "nominal":
+        return LoopCalibration.nominal(scenario), {}, {"source": "nominal", "kind": "nominal"}
+    path = scenario.calibration_path()
+    if path is None:
+        raise ScenarioError(f"calibration {scenario.calibration!r} needs the twin; on this rig use "
+                            "a calibration file (oemtwin calibrate --rig RIG) or nominal")
+    content, calibration = read_calibration(path)
+    return calibration, {"calibration.json": dumps_json(content)}, {"source": "file",
+                                                                    "kind": calibration.kind}
 
 
 def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
                  realtime: bool = False, progress: bool = False,
-                 time_limit_s: float | None = None, fifo: bool = False) -> dict[str, Any]:
+                 time_limit_s: float | None = None, fifo: bool = False,
+                 rig_file: RigFile | None = None) -> dict[str, Any]:
     """Run the harvesting task; returns the result record and writes the run directory.
 
     The result is a function of (scenario, seed) only: no wall time enters it. A run that
@@ -211,9 +271,12 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     ``aborted`` holds {cause, at_s, detail}; the field is off on every way out. ``fifo``
     (wall-clock runs): the control thread and the watchdog at SCHED_FIFO priority; when the
     process lacks the privilege it says so on stderr and runs at normal priority.
+    ``rig_file``: the devices it names instead of the twin in process (wall-clock runs);
+    raises DeviceError (one line) when one cannot be opened.
     """
     wall_start = time.perf_counter()
-    scheduler, rig, controller, failure_truth = assemble(scenario, seed, realtime, progress)
+    scheduler, rig, controller, failure_truth, opened = assemble(scenario, seed, realtime, progress,
+                                                                  rig_file)
     interlock = controller.interlock
     setup_wall_s = time.perf_counter() - wall_start
     limit_s = scenario.time_limit_s if time_limit_s is None else time_limit_s
@@ -232,7 +295,8 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
                     print(f"oemtwin: --fifo: {refused}; running at normal priority", file=sys.stderr)
             # The twin's physics thread shares the control thread's priority: kinematics waits
             # for its lock, and a preempted lock holder would stall the loop.
-            stop_physics = rig.keep_time()
+            if rig is not None or (opened is not None and opened.twin is not None):
+                stop_physics = (rig or opened.twin).keep_time()  # type: ignore[union-attr]
             if controller.watchdog is not None:
                 controller.watchdog.start()
         try:
@@ -251,12 +315,16 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
         interlock.shutdown()
         stop_physics()
         controller.close()
+        if opened is not None:
+            opened.close()
         release = getattr(rig, "fault_clock", None)
         if release is not None:
             release.released.set()  # hung injected calls give up
     run_wall_s = time.perf_counter() - run_wall_start
     controller.finalise(end_s)
     record = _result(scenario, seed, controller, rig, end_s, failure_truth)
+    if opened is not None:
+        record["rig"] = opened.description
     aborted = interlock.aborted()
     if aborted is not None:
         record["aborted"] = aborted
@@ -272,6 +340,8 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     }
     if realtime:
         timing["control_thread_priority"] = priority
+    if opened is not None:
+        timing["backends"] = opened.timing()
     if interlock.trip_record is not None:
         timing["interlock_trip"] = {"cause": interlock.trip_record.cause,
                                     "fault_to_off_s": interlock.trip_record.fault_to_off_s}
@@ -314,9 +384,9 @@ def _trip_on_signals(controller: Controller, scheduler: Scheduler) -> Callable[[
     return restore
 
 
-def _result(scenario: Scenario, seed: int, controller: Controller, rig: SimulatedRig,
+def _result(scenario: Scenario, seed: int, controller: Controller, rig: SimulatedRig | None,
             end_s: float, failure_truth: dict[int, dict[str, Any]]) -> dict[str, Any]:
-    truth = rig.truth()
+    travelled = None if rig is None else rig.truth()["oem_travelled_um"]
     oems = []
     for i, task in enumerate(controller.tasks):
         oems.append({
@@ -327,7 +397,8 @@ def _result(scenario: Scenario, seed: int, controller: Controller, rig: Simulate
             "collected": task.collected,
             "released": task.released,
             "finished_s": None if task.finished_s is None else round(task.finished_s, 6),
-            "displacement_um": round(float(truth["oem_travelled_um"][i]), 3),
+            "displacement_um": None if travelled is None or i >= len(travelled)
+            else round(float(travelled[i]), 3),
         })
     task_time_s = controller.state.end_s if controller.state.end_s is not None else end_s
     record: dict[str, Any] = {

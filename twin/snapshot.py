@@ -35,8 +35,9 @@ def frame_at(scenario: Scenario, seed: int, time_s: float) -> tuple[np.ndarray, 
     scheduler: Scheduler | None = None
     controller: Controller | None = None
     if time_s > 0:
-        scheduler, rig, controller, _ = assemble(scenario, seed)
+        scheduler, rig, controller, _, _ = assemble(scenario, seed)
         end_s = scheduler.run(time_s)
+        assert rig is not None
     else:
         rig, end_s = SimulatedRig(scenario, seed, clock_s=lambda: 0.0), 0.0
     frame = rig.camera.snap()
