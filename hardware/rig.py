@@ -16,8 +16,9 @@ was reached, switched off. The twin (``SimulatedRig``) is built when a device is
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from hardware.interfaces import (
@@ -42,7 +43,7 @@ class OpenRig:
     calibration_filter: CalibrationFilter | None
     twin: SimulatedRig | None  # the simulated rig behind the devices, when there is one
     description: dict[str, Any]  # for result.json: which rig and backends
-    closers: list[Callable[[], None]] = field(default_factory=list)
+    closers: list[Callable[[], None]] = dataclasses.field(default_factory=list)
     core: Any = None  # the Micro-Manager core, when there is one
 
     def close(self) -> None:

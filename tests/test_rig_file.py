@@ -31,10 +31,10 @@ def _write(tmp_path: Path, text: str) -> Path:
      "amplitude_vpp 40.0 exceeds max_amplitude_vpp 30.0"),
     ('name = "x"\nscenario = "smoke"\n[devices]\nstage = "micromanager"\n',
      "no [micromanager] section"),
-    ('name = "x"\nscenario = "smoke"\n[devices]\nstage = "micromanager"\n[micromanager]\n'
-     'config = "demo"\n', "needs limits.stage_box_um"),
-    ('name = "x"\nscenario = "smoke"\n[devices]\ncamera = "micromanager"\n[micromanager]\n'
-     'config = "lab.cfg"\n', "micromanager.config: no such file"),
+    (('name = "x"\nscenario = "smoke"\n[devices]\nstage = "micromanager"\n[micromanager]\n'
+     'config = "demo"\n'), "needs limits.stage_box_um"),
+    (('name = "x"\nscenario = "smoke"\n[devices]\ncamera = "micromanager"\n[micromanager]\n'
+     'config = "lab.cfg"\n'), "micromanager.config: no such file"),
     ('name = "x"\nscenario = "smoke"\n[devices]\nfield = "visa"\n', "no [field.visa] section"),
     ('name = "x"\nscenario = "smoke"\n[limits]\nstage_box_um = [0.0, 0.0, -1.0, 5.0]\n', "is empty"),
     ('name = "x"\nscenario = "smoke"\n[devices]\nfield = "gpib"\n', "devices.field"),
@@ -49,7 +49,7 @@ def test_a_bad_rig_file_is_one_line_naming_what_is_wrong(tmp_path: Path, text: s
 def test_check_rig_on_a_bad_rig_file_exits_2_with_one_line_and_opens_nothing(tmp_path: Path) -> None:
     path = _write(tmp_path, 'name = "x"\nscenario = "smoke"\n[field]\namplitude_vpp = 40.0\n')
     done = subprocess.run([sys.executable, "-m", "twin.cli", "check-rig", str(path)],
-                          capture_output=True, text=True, timeout=120)
+                          check=False, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr
     assert done.stdout == ""  # no device table: nothing was opened

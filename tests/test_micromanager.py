@@ -1,0 +1,105 @@
+"""The Micro-Manager backends end to end: on the twin served as UniMMCore Python devices,
+and on Micro-Manager's C++ demo devices (mm-test-adapters) in a subprocess, judged by its
+own output (processes that loaded the C++ DemoCamera were seen to abort at exit)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hardware.check_rig import check_rig
+from hardware.dmd_raster import find_rings
+from hardware.interfaces import DeviceError
+from hardware.rig import open_rig
+from hardware.rig_file import load_rig_file
+from scenarios import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _twin_rig(tmp_path: Path, **replace: str) -> Path:
+    text = (ROOT / "rigs" / "twin-mm.toml").read_text().replace('scenario = "paper-on-device"',
+                                                                'scenario = "smoke"')
+    for old, new in replace.items():
+        text = text.replace(old, new)
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    return path
+
+
+def _clock() -> object:
+    start = time.monotonic()
+    return lambda: time.monotonic() - start
+
+
+def test_the_twin_served_through_micromanager_passes_check_rig(tmp_path: Path) -> None:
+    rig_file = load_rig_file(_twin_rig(tmp_path))
+    rig = open_rig(rig_file, load_scenario("smoke"), 0, _clock())  # type: ignore[arg-type]
+    try:
+        rows, timings = check_rig(rig, rig_file.devices.model_dump())
+        assert [row.failures for row in rows] == [[]] * 5
+        assert 50 < timings["frame_interval_ms"] < 400  # the configured 100 ms, give or take
+        assert rig.field.get_output() is False
+    finally:
+        rig.close()
+
+
+def test_patterns_reach_the_twins_traps_through_the_slm(tmp_path: Path) -> None:
+    rig = open_rig(load_rig_file(_twin_rig(tmp_path)), load_scenario("smoke"), 0, _clock())  # type: ignore[arg-type]
+    try:
+        assert rig.twin is not None and rig.core is not None
+        uv = np.array([[500.0, 400.0], [900.0, 600.0]])
+        theta = np.array([0.5, -2.0])
+        rig.projector.show_patterns_px(uv, theta, 60.0)
+        deadline = time.monotonic() + 5.0
+        while rig.projector.sends < 1 and time.monotonic() < deadline:  # type: ignore[attr-defined]
+            time.sleep(0.01)
+        found_uv, found_theta = find_rings(rig.core.getSLMImage("DMD"), 60.0)
+        assert np.allclose(found_uv, uv, atol=1.0)
+        assert np.allclose(np.angle(np.exp(1j * (found_theta - theta))), 0.0, atol=0.1)
+    finally:
+        rig.close()
+
+
+def test_a_stopped_camera_sequence_is_a_device_error(tmp_path: Path) -> None:
+    rig = open_rig(load_rig_file(_twin_rig(tmp_path)), load_scenario("smoke"), 0, _clock())  # type: ignore[arg-type]
+    try:
+        rig.camera.snap()
+        rig.core.stopSequenceAcquisition()
+        with pytest.raises(DeviceError, match="the sequence acquisition stopped"):
+            rig.camera.snap()
+    finally:
+        rig.close()
+
+
+def _check_rig_subprocess(rig: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "twin.cli", "check-rig", str(rig)], check=False,
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+
+
+def test_micromanagers_demo_devices_pass_check_rig() -> None:
+    done = _check_rig_subprocess(ROOT / "rigs" / "mm-demo.toml")
+    rows = [line for line in done.stdout.splitlines()[1:6]]
+    assert [row.split()[-1] for row in rows] == ["pass"] * 5, done.stdout + done.stderr
+    assert "mm-demo: 5 of 5 devices passed; the field is off" in done.stderr
+
+
+def test_a_demo_stage_label_that_does_not_exist_exits_2_with_one_line(tmp_path: Path) -> None:
+    text = (ROOT / "rigs" / "mm-demo.toml").read_text().replace('xy_stage = "XY"', 'xy_stage = "XYZ"')
+    (tmp_path / "rig.toml").write_text(text)
+    done = _check_rig_subprocess(tmp_path / "rig.toml")
+    assert done.returncode == 2 and done.stdout == ""
+    assert "no device labelled 'XYZ' (micromanager.xy_stage)" in done.stderr
+    assert "the field is off" in done.stderr and done.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize("rig", ["visa-sim-keysight", "visa-sim-siglent"])
+def test_the_visa_backend_passes_check_rig_over_pyvisa_sim(rig: str) -> None:
+    done = _check_rig_subprocess(ROOT / "rigs" / f"{rig}.toml")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "field generator     visa          pass" in done.stdout
