@@ -212,6 +212,7 @@ class MMSLMProjector(Projector):
         self.superseded = 0
         self.raster_s = 0.0
         self.send_s = 0.0
+        self.on_image: Callable[[], None] = lambda: None  # called as each whole image shows
         self._thread = threading.Thread(target=self._send_loop, name=f"oemtwin-slm-{label}", daemon=True)
         self._thread.start()
 
@@ -291,6 +292,7 @@ class MMSLMProjector(Projector):
         with self._device_lock:
             np.multiply(mask.astype(bool), 255, out=self._image, casting="unsafe")
             self._send()
+        self.on_image()
 
     def close(self) -> None:
         """The sender stopped, the DMD dark."""
@@ -314,6 +316,7 @@ class MMStateFilter(CalibrationFilter):
     """The calibration filter on a state device (a filter wheel or slider), by state label."""
 
     def __init__(self, core: Any, label: str, in_state: str, out_state: str) -> None:
+        self.on_move: Callable[[], None] = lambda: None  # called as each move ends
         self._core = core
         self._label = label
         self._states = {True: in_state, False: out_state}
@@ -327,6 +330,7 @@ class MMStateFilter(CalibrationFilter):
         _call(f"calibration filter {self._label!r}", self._core.setStateLabel, self._label,
               self._states[bool(inserted)])
         _call(f"calibration filter {self._label!r}", self._core.waitForDevice, self._label)
+        self.on_move()
 
     def is_in(self) -> bool:
         return _call(f"calibration filter {self._label!r}", self._core.getStateLabel,
@@ -337,12 +341,15 @@ class MMShutterFilter(CalibrationFilter):
     """The calibration filter on a shutter device: in when open."""
 
     def __init__(self, core: Any, label: str) -> None:
+        self.on_move: Callable[[], None] = lambda: None  # called as each move ends
         self._core = core
         self._label = label
 
     def set_in(self, inserted: bool) -> None:
         _call(f"calibration filter {self._label!r}", self._core.setShutterOpen, self._label,
               bool(inserted))
+        _call(f"calibration filter {self._label!r}", self._core.waitForDevice, self._label)
+        self.on_move()
 
     def is_in(self) -> bool:
         return bool(_call(f"calibration filter {self._label!r}", self._core.getShutterOpen, self._label))

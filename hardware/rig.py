@@ -151,10 +151,21 @@ def _open(rig_file: RigFile, twin: SimulatedRig | None, clock_s: Callable[[], fl
     stage = _stage(rig_file, twin, core)
     projector = _projector(rig_file, twin, core, clock_s, closers)
     light_filter = _filter(rig_file, twin, core)
-    from hardware.micromanager import MMCamera, MMXYStage
+    from hardware.micromanager import (
+        MMCamera,
+        MMShutterFilter,
+        MMSLMProjector,
+        MMStateFilter,
+        MMXYStage,
+    )
 
-    if isinstance(stage, MMXYStage) and isinstance(camera, MMCamera):
-        stage.on_rest = camera.scene_moved  # no frame begun during a move counts as after it
+    if isinstance(camera, MMCamera):  # no frame begun before a change of scene counts as after it
+        if isinstance(stage, MMXYStage):
+            stage.on_rest = camera.scene_moved
+        if isinstance(projector, MMSLMProjector):
+            projector.on_image = camera.scene_moved
+        if isinstance(light_filter, (MMStateFilter, MMShutterFilter)):
+            light_filter.on_move = camera.scene_moved
     return OpenRig(camera, stage, projector, field_generator, light_filter, twin, description,
                    closers, core)
 

@@ -4,6 +4,7 @@
                          [--calibration C] [--rig RIG]
     oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR [--perception P] [--calibration C]
     oemtwin calibrate SCENARIO [--seed N] [--out calibration.json]
+    oemtwin calibrate --rig RIG [--yes] [--out calibration.json]
     oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
     oemtwin dataset SCENARIO --frames N [--time T] [--first-seed S] --out DIR
     oemtwin detect IMAGE --scenario SCENARIO [--calibration FILE]
@@ -67,9 +68,14 @@ def _parser() -> argparse.ArgumentParser:
                        help="override the scenario's calibration: nominal, measure or truth (per seed)")
     calibrate = sub.add_parser("calibrate", help="calibrate the simulated rig's camera, stage and "
                                "projector (III-C); writes calibration.json and rig_truth.json beside it")
-    calibrate.add_argument("scenario")
+    calibrate.add_argument("scenario", nargs="?", default=None,
+                           help="the simulated rig's scenario (with --rig: the rig file's)")
     calibrate.add_argument("--seed", type=int, default=0)
     calibrate.add_argument("--out", type=Path, default=Path("calibration.json"))
+    calibrate.add_argument("--rig", type=Path, default=None,
+                           help="calibrate the devices of this rig file, in wall-clock time")
+    calibrate.add_argument("--yes", action="store_true",
+                           help="with --rig: do not wait for the operator at each manual step")
     snap = sub.add_parser("snap", help="write the camera frame at simulated time T and its truth")
     snap.add_argument("scenario")
     snap.add_argument("--seed", type=int, default=0)
@@ -120,6 +126,11 @@ def _main(argv: list[str] | None) -> int:
     if args.command == "check-rig":
         _positive("--stage-step-um", args.stage_step_um)
         return _check_rig(args.rig, args.stage_step_um)
+    if args.command == "calibrate" and args.rig is not None:
+        return _calibrate_rig(args.rig, args.scenario, args.out, args.yes)
+    if args.command == "calibrate" and args.scenario is None:
+        print("oemtwin: calibrate: name a SCENARIO (the simulated rig) or --rig RIG", file=sys.stderr)
+        return EXIT_BAD_INPUT
     scenario = load_scenario(args.scenario)
     if getattr(args, "perception", None) is not None:
         scenario = scenario.model_copy(update={"perception": args.perception})
@@ -264,6 +275,67 @@ def _check_rig(path: Path, stage_step_um: float) -> int:
     print(f"oemtwin: {rig_file.name}: {len(rows) - failed} of {len(rows)} devices passed; the "
           "field is off", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _operator(yes: bool) -> Callable[[str], None]:
+    """``ask(step)``: print the step and wait for Enter (``--yes``: only print it)."""
+
+    def ask(step: str) -> None:
+        if yes:
+            print(f"oemtwin: {step} (--yes: not waiting)", file=sys.stderr)
+            return
+        print(f"oemtwin: {step}, then press Enter", file=sys.stderr, end=" ", flush=True)
+        if not sys.stdin.readline():
+            raise OperatorAbsent(f"{step}: no operator answered (standard input closed); "
+                                 "use --yes for scripted use")
+
+    return ask
+
+
+class OperatorAbsent(RuntimeError):
+    """A manual step found nobody at the terminal."""
+
+
+def _calibrate_rig(path: Path, scenario_name: str | None, out: Path, yes: bool) -> int:
+    """``oemtwin calibrate --rig``: calibration.json (and rig_truth.json on the twin)."""
+    from hardware.interfaces import DeviceError
+    from hardware.rig import open_rig
+    from hardware.rig_file import load_rig_file
+    from twin.calibration.accuracy import calibration_errors
+    from twin.calibration.file import to_loop_calibration
+    from twin.calibration.on_rig import calibrate_on_rig
+    from twin.records import dumps_json, write_files_atomic
+    from twin.run import sensed_by_twin
+
+    if out.suffix != ".json" or out.is_dir():
+        print(f"oemtwin: --out {out}: must name a .json file", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    rig_file = load_rig_file(path)
+    scenario = load_scenario(scenario_name or rig_file.scenario_ref())
+    try:
+        rig = open_rig(rig_file, scenario, rig_file.seed, wall_clock())
+    except DeviceError as exc:
+        print(f"oemtwin: {path}: {exc}; the field is off", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    say = lambda message: print(f"oemtwin: {message}", file=sys.stderr)  # noqa: E731
+    try:
+        content, truth = calibrate_on_rig(rig_file, scenario, rig, _operator(yes),
+                                          sensed_by_twin(rig_file), say)
+    except (DeviceError, OperatorAbsent) as exc:
+        print(f"oemtwin: calibration stopped: {exc}; the field is off", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    finally:
+        rig.close()
+    files: dict[Path, str] = {out: dumps_json(content)}
+    report: dict[str, object] = {"quality": content["quality"]}
+    if truth is not None:
+        files[out.parent / "rig_truth.json"] = dumps_json(truth)
+        errors = calibration_errors(to_loop_calibration(content), to_loop_calibration(truth))
+        report["errors_against_rig_truth"] = {k: round(v, 6) for k, v in errors.items()}
+    write_files_atomic(files)
+    print(f"oemtwin: {' and '.join(str(p) for p in files)} written", file=sys.stderr)
+    print(json.dumps(report, indent=2, sort_keys=True))
+    return 0
 
 
 def _with_calibration(scenario: Scenario, value: str) -> Scenario:

@@ -145,7 +145,7 @@ def loop_calibration(scenario: Scenario, seed: int, rig: SimulatedRig,
     return calibration, files, summary
 
 
-def _sensed_by_twin(rig_file: RigFile | None) -> bool:
+def sensed_by_twin(rig_file: RigFile | None) -> bool:
     """Whether what the loop senses and moves is the twin's (its truth then scores the run)."""
     if rig_file is None:
         return True
@@ -181,7 +181,7 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
     else:
         opened = open_rig(rig_file, scenario, seed, scheduler.clock_s,
                           camera_timeout_s=scenario.realtime.camera_timeout_s)
-        rig = opened.twin if _sensed_by_twin(rig_file) else None
+        rig = opened.twin if sensed_by_twin(rig_file) else None
         if not vision and rig is None:
             opened.close()
             raise ScenarioError(f"rig {rig_file.name!r}: truth perception needs the twin's camera, "
