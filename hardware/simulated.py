@@ -325,11 +325,14 @@ class SimCamera(Camera):
                                  np.clip(np.round(lit), 0, 255).astype(np.uint8))
         return self._light_cache[1]
 
-    def warm_up(self) -> None:
+    def warm_up(self, light: bool = False) -> None:
         """Build the renderer now (about 1 s) rather than at the first frame: a wall-clock run
-        cannot wait for it."""
+        cannot wait for it. ``light``: also the map from camera to DMD pixels (a few seconds)
+        by which the camera sees DMD images (calibration)."""
         if self._renderer is None:
             self._renderer = self._factory()
+        if light and self._dmd_grid is None:
+            self._dmd_grid = self._optics.projector.dmd_grid_for_camera(self._optics.camera)
 
     def snap(self) -> Frame:
         with self._lock:
@@ -521,17 +524,18 @@ class SimulatedRig:
         return DepWorld(self.device, oem_xy, theta, scenario.oems.outer_diameter_um, params, rng,
                         friction, patches, free)
 
-    def warm_up(self, camera: bool) -> None:
+    def warm_up(self, camera: bool, light: bool = False) -> None:
         """Before a wall-clock run: compile (or load from numba's cache) what the devices
-        compute, on throw-away inputs, and build the camera's renderer if ``camera``. A fresh
-        checkout compiles for about a second, which would trip the device timeouts."""
+        compute, on throw-away inputs, and build the camera's renderer if ``camera`` (and how
+        it sees DMD images if ``light``). A fresh checkout compiles for about a second, which
+        would trip the device timeouts."""
         if isinstance(self.world, KinematicWorld):
             KinematicWorld(self.device, np.zeros((1, 2)), np.zeros(1), 1.0).show_patterns(
                 np.zeros((1, 2)), np.zeros(1), 1.0)
         self.optics.projector.camera_um_to_dmd(np.zeros((1, 2)))  # the failure truth's mapping
         self.optics.camera.distort_px(np.zeros((1, 2)))  # the lens (the loop's calibration too)
         if camera:
-            self.camera.warm_up()
+            self.camera.warm_up(light)
 
     def keep_time(self, period_s: float = 0.01) -> Callable[[], None]:
         """Wall-clock runs: advance the world with the clock on a thread of the rig's own,

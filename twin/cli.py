@@ -317,7 +317,7 @@ def _calibrate_rig(path: Path, scenario_name: str | None, out: Path, yes: bool) 
     except DeviceError as exc:
         print(f"oemtwin: {path}: {exc}; the field is off", file=sys.stderr)
         return EXIT_BAD_INPUT
-    say = lambda message: print(f"oemtwin: {message}", file=sys.stderr)  # noqa: E731
+    say = lambda message: print(f"oemtwin: {message}", file=sys.stderr)
     try:
         content, truth = calibrate_on_rig(rig_file, scenario, rig, _operator(yes),
                                           sensed_by_twin(rig_file), say)

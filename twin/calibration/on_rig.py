@@ -46,6 +46,8 @@ def calibrate_on_rig(rig_file: RigFile, scenario: Scenario, rig: OpenRig,
     """(calibration file content, the twin's truth under the same names, or None on a
     real rig). Raises CalibrationError (one line) when a step cannot measure what it needs."""
     twin = rig.twin if twin_is_sensed else None
+    if twin is not None:
+        twin.warm_up(camera=True, light=True)  # the camera sees DMD images within its timeout
     scene_moved = getattr(rig.camera, "scene_moved", lambda: None)
 
     def place_sample(sample: str) -> None:
