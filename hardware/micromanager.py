@@ -39,7 +39,8 @@ def _call(what: str, action: Callable[..., Any], *args: Any) -> Any:
     try:
         return action(*args)
     except RuntimeError as exc:
-        raise DeviceError(f"{what}: {str(exc).strip().splitlines()[0]}") from None
+        lines = str(exc).strip().splitlines() or [type(exc).__name__]
+        raise DeviceError(f"{what}: {lines[0]}") from None
 
 
 def require_labels(core: Any, labels: dict[str, str], source: str) -> None:
@@ -248,8 +249,9 @@ class MMSLMProjector(Projector):
                     rasterise_rings((self._height, self._width), uv, theta, radius, out=self._image)
                     self.raster_s += time.perf_counter() - started
                     self._send()
-            except DeviceError as exc:
-                self._error = exc
+            except Exception as exc:  # noqa: BLE001 - any failure of a send is the device's fault
+                self._error = exc if isinstance(exc, DeviceError) else DeviceError(
+                    f"projector {self._label!r}: a send failed: {type(exc).__name__}: {exc}")
                 return
 
     def _raise_pending(self) -> None:

@@ -21,6 +21,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
 
 from scenarios.loader import ScenarioError, read_toml, validation_message
+from scenarios.schema import Scenario
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 DeviceBackend = Literal["twin", "micromanager"]
@@ -114,6 +115,9 @@ class Limits(_Model):
     stage_box_um: tuple[float, float, float, float] | None = Field(
         None, description="(x_min, y_min, x_max, y_max): no stage move leaves it; required for "
         "a Micro-Manager stage of a real configuration")
+    kinematics_max_lag_ms: PositiveFloat | None = Field(
+        None, description="a kinematics step this late trips the interlock; default the "
+        "scenario's realtime.max_lag_periods (10 ms). Raise it only where no sample is at stake")
 
     @model_validator(mode="after")
     def _box(self) -> Limits:
@@ -180,6 +184,15 @@ class RigFile(_Model):
         if library.endswith("@sim") and len(library) > len("@sim"):
             return f"{self.resolve(library[:-len('@sim')])}@sim"
         return library
+
+    def bound(self, scenario: Scenario) -> Scenario:
+        """The scenario with this rig's interlock bounds (the run's record names them)."""
+        lag_ms = self.limits.kinematics_max_lag_ms
+        if lag_ms is None:
+            return scenario
+        periods = lag_ms / 1e3 * scenario.modules.kinematics.rate_hz
+        return scenario.model_copy(update={"realtime": scenario.realtime.model_copy(
+            update={"max_lag_periods": periods})})
 
     def scenario_ref(self) -> str:
         """The scenario: a built-in name as given, a path resolved against the rig file."""

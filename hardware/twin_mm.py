@@ -107,6 +107,7 @@ class TwinSLM(SLMDevice):
     def __init__(self, rig: SimulatedRig) -> None:
         super().__init__()
         self._projector = rig.projector
+        self._field = rig.field
         self._width, self._height = rig.projector.get_resolution_px()
         o = rig.optics.projector
         pattern_radius_um = rig.scenario.oems.pattern_diameter_um / 2
@@ -139,15 +140,21 @@ class TwinSLM(SLMDevice):
         lit = (image > 0).astype(np.uint8)
         radius = self._radius_px if self._radius_px is not None else ring_radius_px(lit, self._radius_hint_px)
         uv, theta = find_rings(lit, radius)
+        rings = False
         if len(uv):
             rasterise_rings(lit.shape, uv, theta, radius, out=self._check)
-            if np.count_nonzero((self._check > 0) != lit) <= _MATCH_SHARE * np.count_nonzero(lit):
+            rings = np.count_nonzero((self._check > 0) != lit) <= _MATCH_SHARE * np.count_nonzero(lit)
+        # with the field on, light makes traps only where it is a whole ring (the DEP model's
+        # patterns): a ring cut by the DMD's edge holds nothing; with it off, any image is
+        # light for the camera (calibration)
+        if rings or self._field.get_output():
+            if rings:
                 self._radius_px = radius
-                self._projector.show_patterns_px(uv, theta, radius)
-                self.decode_s += time.perf_counter() - started
-                self.displays += 1
-                return
-        self._projector.show_image(lit.astype(bool))
+            self._projector.show_patterns_px(uv, theta, radius)
+        else:
+            self._projector.show_image(lit.astype(bool))
+        self.decode_s += time.perf_counter() - started
+        self.displays += 1
 
     def set_exposure(self, interval_ms: float) -> None:
         self._exposure_ms = float(interval_ms)

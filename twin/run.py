@@ -287,6 +287,10 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     priority = "normal"
     try:
         if realtime:
+            # What set-up made stays for the run: the cyclic collector's full passes over it
+            # stalled the control thread by up to 150 ms (pymunk, OMPL, Micro-Manager objects)
+            gc.collect()
+            gc.freeze()
             sys.setswitchinterval(scenario.realtime.switch_interval_s)
             if fifo:
                 refused = fifo_priority()
@@ -308,6 +312,8 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
             end_s = scheduler.now_s()
     finally:
         restore()
+        if realtime:
+            gc.unfreeze()
         normal_priority()
         sys.setswitchinterval(switch_interval)
         if controller.watchdog is not None:
