@@ -22,6 +22,7 @@ _RING_WIDTH = 0.12  # of the radius
 _SPOKE = (0.3, 0.88)  # the spoke runs over these shares of the radius
 _MIN_MATCH = 0.9  # share of a ring's pixels lit
 _NEW_LIGHT = 0.25  # share of a ring's pixels that no ring found before explains
+_MAX_RINGS_A_BLOB = 64  # matches tried in one blob of overlapping rings
 
 
 def _ring_width_px(radius_px: float) -> int:
@@ -57,6 +58,36 @@ def _ring_template(radius_px: float) -> np.ndarray:
     return template.astype(np.float32)
 
 
+def _matches(window: np.ndarray, x0: int, y0: int, radius_px: float, template: np.ndarray,
+             found: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Rings in a blob of several: the best match of a ring (the share of its pixels that
+    are lit, 1 on a ring whatever else is lit), then the best outside half a radius of it
+    (the score has plateaus a few pixels wide), and so on. A match whose ring is mostly
+    light of rings already found is a phantom (three overlapping rings can outline a
+    fourth); one within half a radius of ``found`` is a ring found before."""
+    score = cv2.matchTemplate(window.astype(np.float32), template, cv2.TM_CCORR) / template.sum()
+    ring = template > 0
+    size = template.shape[0]
+    half = (size - 1) / 2
+    suppress = int(radius_px / 2)
+    explained = np.zeros_like(window)
+    matched: list[tuple[float, float]] = []
+    for _ in range(_MAX_RINGS_A_BLOB):
+        _low, best, _low_at, (c0, r0) = cv2.minMaxLoc(score)
+        if best < _MIN_MATCH:
+            break
+        score[max(r0 - suppress, 0):r0 + suppress + 1, max(c0 - suppress, 0):c0 + suppress + 1] = 0.0
+        centre = (x0 + c0 + half, y0 + r0 + half)
+        if any(np.hypot(centre[0] - fx, centre[1] - fy) < radius_px / 2 for fx, fy in found + matched):
+            continue
+        patch = explained[r0:r0 + size, c0:c0 + size]
+        if patch[ring].mean() > 1 - _NEW_LIGHT:
+            continue
+        patch[ring] = 1
+        matched.append(centre)
+    return matched
+
+
 def _centres(lit: np.ndarray, radius_px: float) -> list[tuple[float, float]]:
     """Ring centres in a binary image: each lit blob that is one whole ring by its bounding
     box, and inside blobs of several rings the peaks of a match against a ring."""
@@ -87,25 +118,7 @@ def _centres(lit: np.ndarray, radius_px: float) -> list[tuple[float, float]]:
         window = lit[y0:y1, x0:x1]
         if window.shape[0] < template.shape[0] or window.shape[1] < template.shape[1]:
             continue
-        # the share of the ring's pixels that are lit: 1 on a ring, whatever else is lit
-        score = cv2.matchTemplate(window.astype(np.float32), template, cv2.TM_CCORR) / template.sum()
-        peaks = (score >= _MIN_MATCH) & (score == cv2.dilate(score, np.ones((3, 3), np.uint8)))
-        half = (template.shape[0] - 1) / 2
-        rows, cols = np.nonzero(peaks)
-        # the best matches first; a match whose ring is mostly light of rings already found
-        # is a phantom (three overlapping rings can outline a fourth)
-        explained = np.zeros_like(window)
-        for i in np.argsort(-score[rows, cols], kind="stable"):
-            centre = (x0 + cols[i] + half, y0 + rows[i] + half)
-            if any(np.hypot(centre[0] - fx, centre[1] - fy) < radius_px / 2 for fx, fy in found):
-                continue
-            r0, c0 = rows[i], cols[i]
-            ring = template > 0
-            patch = explained[r0:r0 + ring.shape[0], c0:c0 + ring.shape[1]]
-            if patch[ring].mean() > 1 - _NEW_LIGHT:
-                continue
-            patch[ring] = 1
-            found.append(centre)
+        found += _matches(window, x0, y0, radius_px, template, found)
     # a window reaches past its blob: a match on a whole ring nearby is that ring
     return whole + [c for c in found
                     if all(np.hypot(c[0] - wx, c[1] - wy) >= radius_px / 2 for wx, wy in whole)]

@@ -143,7 +143,7 @@ class TwinSLM(SLMDevice):
         rings = False
         if len(uv):
             rasterise_rings(lit.shape, uv, theta, radius, out=self._check)
-            rings = np.count_nonzero((self._check > 0) != lit) <= _MATCH_SHARE * np.count_nonzero(lit)
+            rings = bool(np.count_nonzero((self._check > 0) != lit) <= _MATCH_SHARE * np.count_nonzero(lit))
         # with the field on, light makes traps only where it is a whole ring (the DEP model's
         # patterns): a ring cut by the DMD's edge holds nothing; with it off, any image is
         # light for the camera (calibration)

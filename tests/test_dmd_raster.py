@@ -30,7 +30,7 @@ def pattern_sets(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, float]:
     return uv, rng.uniform(-np.pi, np.pi, len(uv)), radius
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(pattern_sets())
 def test_every_whole_ring_is_found_with_its_centre_and_orientation(patterns) -> None:
     uv, theta, radius = patterns
