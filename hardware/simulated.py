@@ -537,6 +537,13 @@ class SimulatedRig:
         if camera:
             self.camera.warm_up(light)
 
+    def _world_time_s(self) -> float:
+        """How far the world has integrated (s): a DEP world's whole steps; a kinematic
+        world has no time of its own."""
+        if isinstance(self.world, DepWorld):
+            return self.world.steps * self.world.params.step_s
+        return self._clock_s()
+
     def keep_time(self, period_s: float = 0.01) -> Callable[[], None]:
         """Wall-clock runs: advance the world with the clock on a thread of the rig's own,
         every ``period_s``, as a real sample moves on its own; returns the stop. (Lazily,
@@ -545,8 +552,14 @@ class SimulatedRig:
 
         def follow() -> None:
             while not stop.wait(period_s):
-                with self.lock:
-                    self.world.advance_to(self._clock_s())
+                target_s = self._clock_s()
+                reached_s = -np.inf
+                while reached_s < target_s and not stop.is_set():
+                    # a catch-up in slices of ``period_s``: the loop's device calls, which
+                    # need the lock, wait for one slice at most, not for the whole backlog
+                    with self.lock:
+                        reached_s = min(target_s, self._world_time_s() + period_s)
+                        self.world.advance_to(reached_s)
 
         thread = threading.Thread(target=follow, name="oemtwin-twin-physics", daemon=True)
         thread.start()

@@ -103,3 +103,40 @@ def test_the_visa_backend_passes_check_rig_over_pyvisa_sim(rig: str) -> None:
     done = _check_rig_subprocess(ROOT / "rigs" / f"{rig}.toml")
     assert done.returncode == 0, done.stdout + done.stderr
     assert "field generator     visa          pass" in done.stdout
+
+
+def test_calibration_steps_need_an_operator_on_a_real_rig(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "twin.cli", "calibrate", "--rig",
+                           str(ROOT / "rigs" / "mm-demo.toml"), "--out", str(tmp_path / "c.json")],
+                          check=False, capture_output=True, text=True, timeout=300, cwd=ROOT,
+                          stdin=subprocess.DEVNULL)
+    assert done.returncode == 2, done.stderr
+    last = done.stderr.strip().splitlines()[-1]
+    assert "put the dot-grid calibration target under the objective: no operator answered" in last
+    assert "use --yes" in last and "the field is off" in last
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_a_camera_sequence_that_stops_mid_run_trips_the_interlock(tmp_path: Path, monkeypatch) -> None:
+    import threading
+
+    import hardware.rig
+    import twin.run
+    from twin.run import run_scenario
+
+    opened = []
+
+    def capture(*args, **kwargs):
+        rig = hardware.rig.open_rig(*args, **kwargs)
+        opened.append(rig)
+        threading.Timer(6.0, rig.core.stopSequenceAcquisition).start()
+        return rig
+
+    monkeypatch.setattr(twin.run, "open_rig", capture)
+    scenario = load_scenario("smoke").model_copy(update={"perception": "vision"})
+    rig_file = load_rig_file(_twin_rig(tmp_path))
+    record = run_scenario(rig_file.bound(scenario), 0, tmp_path / "run", realtime=True,
+                          time_limit_s=30.0, rig_file=rig_file)
+    assert record["aborted"]["cause"] in ("device_error", "frame_gap")
+    assert record["rig"]["name"] == "twin-mm"
+    assert opened and opened[0].twin is not None and opened[0].twin.field.get_output() is False

@@ -287,6 +287,7 @@ def _operator(yes: bool) -> Callable[[str], None]:
             return
         print(f"oemtwin: {step}, then press Enter", file=sys.stderr, end=" ", flush=True)
         if not sys.stdin.readline():
+            print(file=sys.stderr)
             raise OperatorAbsent(f"{step}: no operator answered (standard input closed); "
                                  "use --yes for scripted use")
 
