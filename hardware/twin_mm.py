@@ -18,13 +18,13 @@ from typing import Any
 import numpy as np
 from pymmcore_plus.experimental.unicore import (
     SimpleCameraDevice,
-    SLMDevice,
     StateDevice,
     UniMMCore,
     XYStageDevice,
 )
 
 from hardware.dmd_raster import find_rings, rasterise_rings, ring_radius_px
+from hardware.memory_slm import MemorySLM
 from hardware.simulated import SimulatedRig
 
 FILTER_STATES = {0: "out", 1: "in"}
@@ -101,39 +101,25 @@ class TwinXYStage(XYStageDevice):
         raise NotImplementedError("the twin's stage odometry has a fixed origin")
 
 
-class TwinSLM(SLMDevice):
-    """The twin's DMD as an 8-bit SLM: ``display_image`` turns the loaded image into traps."""
+class TwinSLM(MemorySLM):
+    """The twin's DMD as an 8-bit SLM: ``display_image`` turns the image into traps."""
 
     def __init__(self, rig: SimulatedRig) -> None:
-        super().__init__()
+        width, height = rig.projector.get_resolution_px()
+        super().__init__(width, height)
         self._projector = rig.projector
         self._field = rig.field
-        self._width, self._height = rig.projector.get_resolution_px()
         o = rig.optics.projector
         pattern_radius_um = rig.scenario.oems.pattern_diameter_um / 2
         self._radius_hint_px = pattern_radius_um / (float(o.um_per_px.mean()) * o.mean_scale)
         self._radius_px: float | None = None  # measured on the first image of rings
-        self._loaded = np.zeros((self._height, self._width), np.uint8)
-        self._check = np.zeros_like(self._loaded)
-        self._exposure_ms = 0.0
+        self._check = np.zeros((height, width), np.uint8)
         self.decode_s = 0.0
-        self.displays = 0
-
-    def shape(self) -> tuple[int, int]:
-        return self._height, self._width  # (rows, columns), whatever the base class's docstring says
-
-    def dtype(self) -> Any:
-        return np.uint8
-
-    def set_image(self, pixels: np.ndarray) -> None:
-        self._loaded[:] = pixels
-
-    def get_image(self) -> np.ndarray:
-        return self._loaded.copy()
 
     def display_image(self) -> None:
+        super().display_image()
         started = time.perf_counter()
-        image = self._loaded
+        image = self._shown
         if not image.any():
             self._projector.show_patterns_px(np.zeros((0, 2)), np.zeros(0), 0.0)
             return
@@ -154,13 +140,6 @@ class TwinSLM(SLMDevice):
         else:
             self._projector.show_image(lit.astype(bool))
         self.decode_s += time.perf_counter() - started
-        self.displays += 1
-
-    def set_exposure(self, interval_ms: float) -> None:
-        self._exposure_ms = float(interval_ms)
-
-    def get_exposure(self) -> float:
-        return self._exposure_ms
 
 
 class TwinFilter(StateDevice):
