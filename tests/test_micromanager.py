@@ -49,6 +49,18 @@ def test_the_twin_served_through_micromanager_passes_check_rig(tmp_path: Path) -
         rig.close()
 
 
+def test_the_micromanager_backends_keep_every_promise_of_the_interfaces(tmp_path: Path) -> None:
+    from hardware.conformance import check_devices
+
+    rig = open_rig(load_rig_file(_twin_rig(tmp_path)), load_scenario("smoke"), 0, _clock())  # type: ignore[arg-type]
+    try:
+        assert check_devices(rig.camera, rig.stage, rig.projector, rig.field, time.sleep,
+                             rig.calibration_filter) == []
+        assert rig.field.get_output() is False
+    finally:
+        rig.close()
+
+
 def test_patterns_reach_the_twins_traps_through_the_slm(tmp_path: Path) -> None:
     rig = open_rig(load_rig_file(_twin_rig(tmp_path)), load_scenario("smoke"), 0, _clock())  # type: ignore[arg-type]
     try:
