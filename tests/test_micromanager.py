@@ -61,6 +61,25 @@ def test_the_micromanager_backends_keep_every_promise_of_the_interfaces(tmp_path
         rig.close()
 
 
+def test_micromanagers_own_acquisition_engine_images_the_twin(tmp_path: Path) -> None:
+    """What Micro-Manager tools do with a microscope: a multi-dimensional acquisition."""
+    import useq
+
+    rig = open_rig(load_rig_file(_twin_rig(tmp_path)), load_scenario("smoke"), 0, _clock())  # type: ignore[arg-type]
+    frames: list[np.ndarray] = []
+    try:
+        rig.core.mda.events.frameReady.connect(lambda image, *_: frames.append(image))
+        x, y = rig.stage.get_position_um()
+        sequence = useq.MDASequence(time_plan={"interval": 0, "loops": 3},
+                                    stage_positions=[(x, y, None), (x + 100.0, y, None)])
+        rig.core.mda.run(sequence)
+        assert len(frames) == 6
+        assert all(f.shape == rig.camera.get_shape_px() and f.dtype == np.uint16 for f in frames)
+        assert np.allclose(rig.stage.get_position_um(), (x + 100.0, y), atol=0.5)
+    finally:
+        rig.close()
+
+
 def test_patterns_reach_the_twins_traps_through_the_slm(tmp_path: Path) -> None:
     rig = open_rig(load_rig_file(_twin_rig(tmp_path)), load_scenario("smoke"), 0, _clock())  # type: ignore[arg-type]
     try:
