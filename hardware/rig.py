@@ -124,6 +124,9 @@ def _open(rig_file: RigFile, twin: SimulatedRig | None, clock_s: Callable[[], fl
             load="INF" if v.load_ohm == "high-z" else f"{v.load_ohm:g}")
         closers.append(visa_field.close)
         field_generator: FieldGenerator = visa_field
+        if twin is not None:  # the twin's electrodes hang on the instrument's output
+            field_generator = WiredField(visa_field, twin.field)
+            field_generator.set_output(False)
         description["field"] = {"resource": v.resource, "dialect": v.dialect, "channel": v.channel,
                                 "identity": visa_field.identity}
     else:
@@ -236,6 +239,41 @@ def _filter(rig_file: RigFile, twin: SimulatedRig | None, core: Any) -> Calibrat
     if m.filter_in is not None and m.filter_out is not None:
         return MMStateFilter(core, m.filter, m.filter_in, m.filter_out)
     return MMShutterFilter(core, m.filter)
+
+
+class WiredField(FieldGenerator):
+    """An instrument whose output also drives the twin's field (a rehearsal with a real or
+    simulated function generator and the twin's sample): the instrument says what is on."""
+
+    def __init__(self, instrument: FieldGenerator, twin_field: FieldGenerator) -> None:
+        self._instrument = instrument
+        self._twin = twin_field
+        self.max_amplitude_vpp = getattr(instrument, "max_amplitude_vpp", None)
+
+    def set_output(self, on: bool) -> None:
+        if on:
+            self._instrument.set_output(True)
+            self._twin.set_output(True)
+        else:
+            try:
+                self._instrument.set_output(False)
+            finally:
+                self._twin.set_output(False)
+
+    def get_output(self) -> bool:
+        return self._instrument.get_output()
+
+    def emergency_off(self) -> None:
+        try:
+            self._instrument.emergency_off()
+        finally:
+            self._twin.emergency_off()
+
+    def set_frequency_hz(self, frequency_hz: float) -> None:
+        self._instrument.set_frequency_hz(frequency_hz)
+
+    def set_amplitude_vpp(self, amplitude_vpp: float) -> None:
+        self._instrument.set_amplitude_vpp(amplitude_vpp)
 
 
 class LimitedField(FieldGenerator):

@@ -151,6 +151,8 @@ class VisaFieldGenerator(FieldGenerator):
                 raise DeviceTimeout(f"field generator: no answer to {command!r} within "
                                     f"{self._resource.timeout} ms") from None
             raise DeviceError(f"field generator: {command!r} failed: {exc.description}") from None
+        except pyvisa.errors.Error as exc:  # a closed or lost session, among others
+            raise DeviceError(f"field generator: {command!r} failed: {exc}") from None
 
     def _write(self, command: str, check: bool = True) -> None:
         import pyvisa
@@ -159,6 +161,8 @@ class VisaFieldGenerator(FieldGenerator):
             self._resource.write(command)
         except pyvisa.errors.VisaIOError as exc:
             raise DeviceError(f"field generator: {command!r} failed: {exc.description}") from None
+        except pyvisa.errors.Error as exc:  # a closed or lost session, among others
+            raise DeviceError(f"field generator: {command!r} failed: {exc}") from None
         if check:
             self._check_errors(command)
 

@@ -171,3 +171,14 @@ def test_a_camera_sequence_that_stops_mid_run_trips_the_interlock(tmp_path: Path
     assert record["aborted"]["cause"] in ("device_error", "frame_gap")
     assert record["rig"]["name"] == "twin-mm"
     assert opened and opened[0].twin is not None and opened[0].twin.field.get_output() is False
+
+
+def test_a_camera_of_another_size_than_the_scenarios_is_refused_before_the_run(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "twin.cli", "run", "smoke", "--rig",
+                           str(ROOT / "rigs" / "mm-demo.toml"), "--realtime", "--perception", "vision",
+                           "--out", str(tmp_path / "run"), "--quiet"],
+                          check=False, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert done.returncode == 2
+    assert "the camera gives 512 x 512 px frames, but scenario 'smoke' has a 2048 x 2048 px camera" \
+        in done.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "run").exists()

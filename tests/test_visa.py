@@ -73,3 +73,39 @@ def test_a_silent_instrument_times_out_within_its_timeout(library: str) -> None:
 def test_another_instrument_than_the_dialect_says_is_refused(library: str) -> None:
     with pytest.raises(DeviceError, match="not a keysight-33500 instrument"):
         _open(library, SIGLENT, "keysight-33500")
+
+
+def test_a_lost_session_is_a_device_error(library: str) -> None:
+    field = _open(library, KEYSIGHT, "keysight-33500")
+    field._resource.close()
+    with pytest.raises(DeviceError, match="'OUTP1\\?' failed"):
+        field.get_output()
+
+
+def test_an_instrument_lost_mid_run_trips_the_interlock(tmp_path: Path, monkeypatch) -> None:
+    import threading
+
+    import hardware.rig
+    import twin.run
+    from hardware.rig_file import load_rig_file
+    from scenarios import load_scenario
+
+    shutil.copy(DEFINITIONS, tmp_path / "generators.yaml")
+    text = (DEFINITIONS.parent.parent.parent / "rigs" / "visa-sim-keysight.toml").read_text()
+    (tmp_path / "rig.toml").write_text(text.replace("../tests/visa/function_generators.yaml",
+                                                    "generators.yaml"))
+    opened = []
+
+    def capture(*args, **kwargs):
+        rig = hardware.rig.open_rig(*args, **kwargs)
+        opened.append(rig)
+        threading.Timer(4.0, rig.field._instrument._resource.close).start()
+        return rig
+
+    monkeypatch.setattr(twin.run, "open_rig", capture)
+    record = twin.run.run_scenario(load_scenario("smoke"), 0, tmp_path / "run", realtime=True,
+                                   time_limit_s=20.0, rig_file=load_rig_file(tmp_path / "rig.toml"))
+    assert record["aborted"]["cause"] in ("device_error", "field_mismatch")
+    assert "field generator" in record["aborted"]["detail"]
+    assert record["rig"]["field"]["dialect"] == "keysight-33500"
+    assert opened[0].twin is not None and opened[0].twin.field.get_output() is False

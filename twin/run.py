@@ -181,6 +181,11 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
     else:
         opened = open_rig(rig_file, scenario, seed, scheduler.clock_s,
                           camera_timeout_s=scenario.realtime.camera_timeout_s)
+        try:
+            _check_geometry(scenario, opened, rig_file.name)
+        except ScenarioError:
+            opened.close()
+            raise
         rig = opened.twin if sensed_by_twin(rig_file) else None
         if not vision and rig is None:
             opened.close()
@@ -197,6 +202,25 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
             opened.close()
         raise
     return scheduler, rig, controller, failure_truth, opened
+
+
+def _check_geometry(scenario: Scenario, opened: OpenRig, rig_name: str) -> None:
+    """The rig's camera and DMD have the sizes that the scenario's optics describe (the loop's
+    calibration, detector and map are sized by them); raises ScenarioError (one line)."""
+    from scenarios.rig import RigParameters
+
+    optics = scenario.optics
+    expected = (optics.sensor_height_px, optics.sensor_width_px)
+    height, width = opened.camera.get_shape_px()
+    if (height, width) != expected:
+        raise ScenarioError(f"rig {rig_name!r}: the camera gives {width} x {height} px frames, but "
+                            f"scenario {scenario.name!r} has a {expected[1]} x {expected[0]} px camera "
+                            "(optics.sensor_width_px, optics.sensor_height_px)")
+    dmd = tuple(RigParameters.central(scenario).projector.resolution_px)
+    if tuple(opened.projector.get_resolution_px()) != dmd:
+        w, h = opened.projector.get_resolution_px()
+        raise ScenarioError(f"rig {rig_name!r}: the DMD is {w} x {h} px, but scenario "
+                            f"{scenario.name!r} has a {dmd[0]} x {dmd[1]} px one")
 
 
 def _wire(scenario: Scenario, seed: int, realtime: bool, progress: bool, scheduler: Scheduler,
