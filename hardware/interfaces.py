@@ -90,6 +90,19 @@ class Projector(ABC):
         III-C3); it replaces any patterns until the next ``show_patterns_px``."""
 
 
+def checked_patterns(uv_px: np.ndarray, theta_rad: np.ndarray, radius_px: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(uv, theta) as float arrays; raises ValueError for what ``show_patterns_px`` refuses."""
+    uv_px = np.asarray(uv_px, float)
+    theta_rad = np.asarray(theta_rad, float)
+    if uv_px.ndim != 2 or uv_px.shape[1] != 2 or theta_rad.shape != (len(uv_px),):
+        raise ValueError(f"patterns need uv (n, 2) and theta (n,), got {uv_px.shape} and "
+                         f"{theta_rad.shape}")
+    if not radius_px >= 0:
+        raise ValueError(f"pattern radius must not be negative (got {radius_px} px)")
+    return uv_px, theta_rad
+
+
 @runtime_checkable
 class PatternSequenceProjector(Protocol):
     """A projector that takes a run of pattern sets at once, each shown at its own time: the

@@ -29,6 +29,7 @@ from hardware.interfaces import (
     Frame,
     Projector,
     XYStage,
+    checked_patterns,
 )
 
 _POLL_S = 0.002
@@ -262,13 +263,7 @@ class MMSLMProjector(Projector):
             raise DeviceTimeout(f"projector {self._label!r}: an SLM image is {self._timeout_s} s late")
 
     def show_patterns_px(self, uv_px: np.ndarray, theta_rad: np.ndarray, radius_px: float) -> None:
-        uv_px = np.asarray(uv_px, float)
-        theta_rad = np.asarray(theta_rad, float)
-        if uv_px.ndim != 2 or uv_px.shape[1] != 2 or theta_rad.shape != (len(uv_px),):
-            raise ValueError(f"patterns need uv (n, 2) and theta (n,), got {uv_px.shape} and "
-                             f"{theta_rad.shape}")
-        if not radius_px >= 0:
-            raise ValueError(f"pattern radius must not be negative (got {radius_px} px)")
+        uv_px, theta_rad = checked_patterns(uv_px, theta_rad, radius_px)
         with self._wake:
             self._raise_pending()
             blank = len(uv_px) == 0

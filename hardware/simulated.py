@@ -30,6 +30,7 @@ from hardware.interfaces import (
     PoseSensor,
     Projector,
     XYStage,
+    checked_patterns,
 )
 from physics.dep import DepParameters, DepWorld, FreeBodies, Patch
 from physics.device_map import DeviceMap, KeepOut, generate_device_map
@@ -186,14 +187,8 @@ class SimProjector(Projector):
 
     def show_pattern_sequence_px(self, times_s: np.ndarray, counts: np.ndarray, uv_px: np.ndarray,
                                  theta_rad: np.ndarray, radius_px: float) -> None:
-        uv_px = np.asarray(uv_px, float)
-        theta_rad = np.asarray(theta_rad, float)
+        uv_px, theta_rad = checked_patterns(uv_px, theta_rad, radius_px)
         counts = np.asarray(counts, np.int64)
-        if uv_px.ndim != 2 or uv_px.shape[1] != 2 or theta_rad.shape != (len(uv_px),):
-            raise ValueError(f"patterns need uv (n, 2) and theta (n,), got {uv_px.shape} and "
-                             f"{theta_rad.shape}")
-        if not radius_px >= 0:
-            raise ValueError(f"pattern radius must not be negative (got {radius_px} px)")
         if counts.shape != np.shape(times_s) or np.any(counts < 0) or counts.sum() != len(uv_px):
             raise ValueError(f"a pattern sequence needs one time and one count per set, counts "
                              f"summing to the {len(uv_px)} patterns")
