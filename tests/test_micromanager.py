@@ -182,3 +182,24 @@ def test_a_camera_of_another_size_than_the_scenarios_is_refused_before_the_run(t
     assert "the camera gives 512 x 512 px frames, but scenario 'smoke' has a 2048 x 2048 px camera" \
         in done.stderr.strip().splitlines()[-1]
     assert not (tmp_path / "run").exists()
+
+
+def test_calibrating_the_twin_through_micromanager_meets_the_calibration_bounds(tmp_path: Path) -> None:
+    import json
+
+    from twin.cli import main
+
+    out = tmp_path / "cal" / "calibration.json"
+    assert main(["calibrate", "--rig", str(_twin_rig(tmp_path)), "--out", str(out)]) == 0
+    content = json.loads(out.read_text())
+    assert content["measured_on"]["rig_file"] == "twin-mm"
+    from twin.calibration.accuracy import calibration_errors
+    from twin.calibration.file import to_loop_calibration
+
+    truth = json.loads((out.parent / "rig_truth.json").read_text())
+    errors = calibration_errors(to_loop_calibration(content), to_loop_calibration(truth))
+    assert abs(errors["pixel_size_error_pct"]) <= 0.2
+    assert errors["undistortion_rms_px"] <= 0.2
+    assert abs(errors["stage_theta_error_deg"]) <= 0.05
+    assert abs(errors["stage_scale_error_pct"]) <= 0.1
+    assert errors["projector_rms_px"] <= 0.5
