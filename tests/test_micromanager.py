@@ -160,14 +160,21 @@ def test_a_camera_sequence_that_stops_mid_run_trips_the_interlock(tmp_path: Path
     def capture(*args, **kwargs):
         rig = hardware.rig.open_rig(*args, **kwargs)
         opened.append(rig)
-        threading.Timer(6.0, rig.core.stopSequenceAcquisition).start()
+
+        def stop_once_the_loop_sees() -> None:  # whatever set-up costs on a cold numba cache
+            deadline = time.monotonic() + 120.0
+            while rig.camera._last_number < 10 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            rig.core.stopSequenceAcquisition()
+
+        threading.Thread(target=stop_once_the_loop_sees, daemon=True).start()
         return rig
 
     monkeypatch.setattr(twin.run, "open_rig", capture)
     scenario = load_scenario("smoke").model_copy(update={"perception": "vision"})
     rig_file = load_rig_file(_twin_rig(tmp_path))
     record = run_scenario(rig_file.bound(scenario), 0, tmp_path / "run", realtime=True,
-                          time_limit_s=30.0, rig_file=rig_file)
+                          time_limit_s=120.0, rig_file=rig_file)
     assert record["aborted"]["cause"] in ("device_error", "frame_gap")
     assert record["rig"]["name"] == "twin-mm"
     assert opened and opened[0].twin is not None and opened[0].twin.field.get_output() is False

@@ -99,12 +99,19 @@ def test_an_instrument_lost_mid_run_trips_the_interlock(tmp_path: Path, monkeypa
     def capture(*args, **kwargs):
         rig = hardware.rig.open_rig(*args, **kwargs)
         opened.append(rig)
-        threading.Timer(4.0, rig.field._instrument._resource.close).start()
+        def lose_it_once_the_field_is_on() -> None:  # whatever set-up costs on a cold cache
+            deadline = time.monotonic() + 120.0
+            while not rig.twin.field.get_output() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(1.0)
+            rig.field._instrument._resource.close()
+
+        threading.Thread(target=lose_it_once_the_field_is_on, daemon=True).start()
         return rig
 
     monkeypatch.setattr(twin.run, "open_rig", capture)
     record = twin.run.run_scenario(load_scenario("smoke"), 0, tmp_path / "run", realtime=True,
-                                   time_limit_s=20.0, rig_file=load_rig_file(tmp_path / "rig.toml"))
+                                   time_limit_s=120.0, rig_file=load_rig_file(tmp_path / "rig.toml"))
     assert record["aborted"]["cause"] in ("device_error", "field_mismatch")
     assert "field generator" in record["aborted"]["detail"]
     assert record["rig"]["field"]["dialect"] == "keysight-33500"
