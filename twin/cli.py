@@ -30,6 +30,9 @@ from scenarios import Scenario, ScenarioError, load_scenario
 from scenarios.schema import CALIBRATION_SOURCES, central
 
 EXIT_BAD_INPUT = 2
+# check-rig and calibrate have no loop to keep in time: a frame may take this long (the twin's
+# first frames of a target compile and render for seconds on a cold numba cache)
+_OFFLINE_FRAME_TIMEOUT_S = 15.0
 
 
 class _Parser(argparse.ArgumentParser):
@@ -257,7 +260,8 @@ def _check_rig(path: Path, stage_step_um: float) -> int:
     rig_file = load_rig_file(path)
     scenario = load_scenario(rig_file.scenario_ref())
     try:
-        rig = open_rig(rig_file, scenario, rig_file.seed, wall_clock())
+        rig = open_rig(rig_file, scenario, rig_file.seed, wall_clock(),
+                       camera_timeout_s=_OFFLINE_FRAME_TIMEOUT_S)
     except DeviceError as exc:
         print(f"oemtwin: {path}: {exc}; the field is off", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -315,7 +319,8 @@ def _calibrate_rig(path: Path, scenario_name: str | None, out: Path, yes: bool) 
     rig_file = load_rig_file(path)
     scenario = load_scenario(scenario_name or rig_file.scenario_ref())
     try:
-        rig = open_rig(rig_file, scenario, rig_file.seed, wall_clock())
+        rig = open_rig(rig_file, scenario, rig_file.seed, wall_clock(),
+                       camera_timeout_s=_OFFLINE_FRAME_TIMEOUT_S)
     except DeviceError as exc:
         print(f"oemtwin: {path}: {exc}; the field is off", file=sys.stderr)
         return EXIT_BAD_INPUT
