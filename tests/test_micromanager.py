@@ -172,8 +172,11 @@ def test_a_camera_sequence_that_stops_mid_run_trips_the_interlock(tmp_path: Path
 
     monkeypatch.setattr(twin.run, "open_rig", capture)
     scenario = load_scenario("smoke").model_copy(update={"perception": "vision"})
+    # the fault under test, not the lag bound that a loaded test machine may cross first
+    scenario = scenario.model_copy(update={"realtime": scenario.realtime.model_copy(
+        update={"max_lag_periods": 1e5})})
     rig_file = load_rig_file(_twin_rig(tmp_path))
-    record = run_scenario(rig_file.bound(scenario), 0, tmp_path / "run", realtime=True,
+    record = run_scenario(scenario, 0, tmp_path / "run", realtime=True,
                           time_limit_s=120.0, rig_file=rig_file)
     assert record["aborted"]["cause"] in ("device_error", "frame_gap")
     assert record["rig"]["name"] == "twin-mm"

@@ -110,7 +110,11 @@ def test_an_instrument_lost_mid_run_trips_the_interlock(tmp_path: Path, monkeypa
         return rig
 
     monkeypatch.setattr(twin.run, "open_rig", capture)
-    record = twin.run.run_scenario(load_scenario("smoke"), 0, tmp_path / "run", realtime=True,
+    scenario = load_scenario("smoke")
+    # the fault under test, not the lag bound that a loaded test machine may cross first
+    scenario = scenario.model_copy(update={"realtime": scenario.realtime.model_copy(
+        update={"max_lag_periods": 1e5})})
+    record = twin.run.run_scenario(scenario, 0, tmp_path / "run", realtime=True,
                                    time_limit_s=120.0, rig_file=load_rig_file(tmp_path / "rig.toml"))
     assert record["aborted"]["cause"] in ("device_error", "field_mismatch")
     assert "field generator" in record["aborted"]["detail"]
