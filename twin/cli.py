@@ -24,7 +24,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from scenarios import Scenario, ScenarioError, load_scenario
 from scenarios.schema import CALIBRATION_SOURCES, central
@@ -250,21 +250,32 @@ def wall_clock() -> Callable[[], float]:
     return lambda: time.monotonic() - start
 
 
-def _check_rig(path: Path, stage_step_um: float) -> int:
-    """``oemtwin check-rig``: a row per device; 0 when every check passed, 1 otherwise."""
-    from hardware.check_rig import check_rig
+def _open_offline(path: Path, scenario_name: str | None) -> tuple[Any, Scenario, Any] | int:
+    """(rig file, scenario, opened rig) of a rig file, on the wall clock, for check-rig and
+    calibrate; or the exit status after one line, when a device cannot be opened."""
     from hardware.interfaces import DeviceError
     from hardware.rig import open_rig
     from hardware.rig_file import load_rig_file
 
     rig_file = load_rig_file(path)
-    scenario = load_scenario(rig_file.scenario_ref())
+    scenario = load_scenario(scenario_name or rig_file.scenario_ref())
     try:
         rig = open_rig(rig_file, scenario, rig_file.seed, wall_clock(),
                        camera_timeout_s=_OFFLINE_FRAME_TIMEOUT_S)
     except DeviceError as exc:
         print(f"oemtwin: {path}: {exc}; the field is off", file=sys.stderr)
         return EXIT_BAD_INPUT
+    return rig_file, scenario, rig
+
+
+def _check_rig(path: Path, stage_step_um: float) -> int:
+    """``oemtwin check-rig``: a row per device; 0 when every check passed, 1 otherwise."""
+    from hardware.check_rig import check_rig
+
+    opened = _open_offline(path, None)
+    if isinstance(opened, int):
+        return opened
+    rig_file, _scenario, rig = opened
     try:
         rows, timings = check_rig(rig, rig_file.devices.model_dump(), stage_step_um)
     finally:
@@ -305,8 +316,6 @@ class OperatorAbsent(RuntimeError):
 def _calibrate_rig(path: Path, scenario_name: str | None, out: Path, yes: bool) -> int:
     """``oemtwin calibrate --rig``: calibration.json (and rig_truth.json on the twin)."""
     from hardware.interfaces import DeviceError
-    from hardware.rig import open_rig
-    from hardware.rig_file import load_rig_file
     from twin.calibration.accuracy import calibration_errors
     from twin.calibration.file import to_loop_calibration
     from twin.calibration.on_rig import calibrate_on_rig
@@ -316,14 +325,10 @@ def _calibrate_rig(path: Path, scenario_name: str | None, out: Path, yes: bool) 
     if out.suffix != ".json" or out.is_dir():
         print(f"oemtwin: --out {out}: must name a .json file", file=sys.stderr)
         return EXIT_BAD_INPUT
-    rig_file = load_rig_file(path)
-    scenario = load_scenario(scenario_name or rig_file.scenario_ref())
-    try:
-        rig = open_rig(rig_file, scenario, rig_file.seed, wall_clock(),
-                       camera_timeout_s=_OFFLINE_FRAME_TIMEOUT_S)
-    except DeviceError as exc:
-        print(f"oemtwin: {path}: {exc}; the field is off", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    opened = _open_offline(path, scenario_name)
+    if isinstance(opened, int):
+        return opened
+    rig_file, scenario, rig = opened
     say = lambda message: print(f"oemtwin: {message}", file=sys.stderr)
     try:
         content, truth = calibrate_on_rig(rig_file, scenario, rig, _operator(yes),
