@@ -164,7 +164,6 @@ def _main(argv: list[str] | None) -> int:
             from hardware.rig_file import load_rig_file
 
             rig_file = load_rig_file(args.rig)
-            scenario = rig_file.bound(scenario)
             if not args.realtime and (rig_file.uses("micromanager") or rig_file.uses("visa")):
                 print(f"oemtwin: --rig {args.rig}: its devices keep wall-clock time; add --realtime",
                       file=sys.stderr)

@@ -170,31 +170,10 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
                           workers=scenario.realtime.workers,
                           module_timeout_s=scenario.realtime.module_timeout_s)
     vision = scenario.perception == "vision"
-    opened: OpenRig | None = None
-    if rig_file is None:
-        # The twin keeps the loop's clock: simulated time, or the wall clock in a realtime run.
-        rig: SimulatedRig | None = SimulatedRig(scenario, seed, clock_s=scheduler.clock_s)
-        assert rig is not None
-        devices = Devices(rig.stage, rig.projector, rig.field,
-                          pose_sensor=None if vision else rig.pose_sensor,
-                          camera=rig.camera if vision else None)
-    else:
-        opened = open_rig(rig_file, scenario, seed, scheduler.clock_s,
-                          camera_timeout_s=scenario.realtime.camera_timeout_s)
-        try:
-            _check_geometry(scenario, opened, rig_file.name)
-        except ScenarioError:
-            opened.close()
-            raise
-        rig = opened.twin if sensed_by_twin(rig_file) else None
-        if not vision and rig is None:
-            opened.close()
-            raise ScenarioError(f"rig {rig_file.name!r}: truth perception needs the twin's camera, "
-                                "stage and DMD; use --perception vision")
-        devices = Devices(opened.stage, opened.projector, opened.field,
-                          pose_sensor=None if vision or rig is None else rig.pose_sensor,
-                          camera=opened.camera if vision else None)
+    opened = None if rig_file is None else open_rig(
+        rig_file, scenario, seed, scheduler.clock_s, camera_timeout_s=scenario.realtime.camera_timeout_s)
     try:
+        rig, devices = _devices(scenario, seed, scheduler, rig_file, opened)
         controller, failure_truth = _wire(scenario, seed, realtime, progress, scheduler, rig,
                                           devices, vision)
     except BaseException:
@@ -202,6 +181,27 @@ def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bo
             opened.close()
         raise
     return scheduler, rig, controller, failure_truth, opened
+
+
+def _devices(scenario: Scenario, seed: int, scheduler: Scheduler, rig_file: RigFile | None,
+             opened: OpenRig | None) -> tuple[SimulatedRig | None, Devices]:
+    """(the simulated rig whose truth scores the run, or None; what the loop may touch).
+    The loop gets the ground-truth sensor only with truth perception."""
+    vision = scenario.perception == "vision"
+    if rig_file is None or opened is None:
+        # The twin keeps the loop's clock: simulated time, or the wall clock in a realtime run.
+        rig = SimulatedRig(scenario, seed, clock_s=scheduler.clock_s)
+        return rig, Devices(rig.stage, rig.projector, rig.field,
+                            pose_sensor=None if vision else rig.pose_sensor,
+                            camera=rig.camera if vision else None)
+    _check_geometry(scenario, opened, rig_file.name)
+    twin = opened.twin if sensed_by_twin(rig_file) else None
+    if not vision and twin is None:
+        raise ScenarioError(f"rig {rig_file.name!r}: truth perception needs the twin's camera, "
+                            "stage and DMD; use --perception vision")
+    return twin, Devices(opened.stage, opened.projector, opened.field,
+                         pose_sensor=None if vision or twin is None else twin.pose_sensor,
+                         camera=opened.camera if vision else None)
 
 
 def _check_geometry(scenario: Scenario, opened: OpenRig, rig_name: str) -> None:
@@ -298,6 +298,8 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     ``rig_file``: the devices it names instead of the twin in process (wall-clock runs);
     raises DeviceError (one line) when one cannot be opened.
     """
+    if rig_file is not None:  # the rig's interlock bounds, in the record's scenario too
+        scenario = rig_file.bound(scenario)
     wall_start = time.perf_counter()
     scheduler, rig, controller, failure_truth, opened = assemble(scenario, seed, realtime, progress,
                                                                   rig_file)
@@ -323,8 +325,9 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
                     print(f"oemtwin: --fifo: {refused}; running at normal priority", file=sys.stderr)
             # The twin's physics thread shares the control thread's priority: kinematics waits
             # for its lock, and a preempted lock holder would stall the loop.
-            if rig is not None or (opened is not None and opened.twin is not None):
-                stop_physics = (rig or opened.twin).keep_time()  # type: ignore[union-attr]
+            twin = rig if opened is None else opened.twin  # a real rig's sample needs no clock
+            if twin is not None:
+                stop_physics = twin.keep_time()
             if controller.watchdog is not None:
                 controller.watchdog.start()
         try:

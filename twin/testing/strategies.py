@@ -13,10 +13,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 from hypothesis import strategies as st
 
+from twin.mapping import LabeledMap
 from twin.planning.grid_paths import GridGraph
 
 
@@ -81,9 +81,8 @@ def planning_problems(draw: st.DrawFn, cell_um: float = 100.0, pixels_per_cell: 
     free = draw(grid_maps(max_cells=max_cells))
     radius_um = draw(st.floats(5.0, 0.3 * cell_um))
     resolution_um = cell_um / pixels_per_cell
-    pixels = np.kron(np.pad(free, 1, constant_values=False), np.ones((pixels_per_cell,) * 2, np.uint8))
-    clearance = cv2.distanceTransform(np.ascontiguousarray(pixels.astype(np.uint8)), cv2.DIST_L2,
-                                      cv2.DIST_MASK_PRECISE) * np.float32(resolution_um)
+    pixels = np.kron(np.pad(free, 1, constant_values=False), np.ones((pixels_per_cell,) * 2, bool))
+    clearance = LabeledMap.from_obstacles(~pixels, resolution_um).clearance_um
     cells = np.argwhere(free)
     if len(cells) == 0:
         free = free.copy()
@@ -96,6 +95,6 @@ def planning_problems(draw: st.DrawFn, cell_um: float = 100.0, pixels_per_cell: 
         return (np.array([cell[1], cell[0]], float) + 1.5) * cell_um
 
     path = GridGraph(free).shortest(tuple(start_cell), tuple(goal_cell))
-    return PlanningProblem(free, cell_um, clearance.astype(np.float32), resolution_um, radius_um,
+    return PlanningProblem(free, cell_um, clearance, resolution_um, radius_um,
                            centre(start_cell), centre(goal_cell),
                            None if path is None else path.length * cell_um)
