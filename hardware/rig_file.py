@@ -15,6 +15,7 @@ generator, ``visa`` (a SCPI function generator through PyVISA).
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -200,6 +201,20 @@ class RigFile(_Model):
         return self.scenario if not path.suffix else str(self.resolve(self.scenario))
 
 
+def _needed_packages(rig: RigFile) -> list[tuple[str, str, str]]:
+    """(module, what needs it, the extra that brings it) for the rig's backends."""
+    needed = []
+    if rig.uses("micromanager"):
+        needed.append(("pymmcore_plus", "the micromanager backend", "micromanager"))
+        if rig.micromanager is not None and rig.micromanager.config == "demo":
+            needed.append(("mm_test_adapters", "micromanager.config = \"demo\"", "micromanager"))
+    if rig.uses("visa"):
+        needed.append(("pyvisa", "the visa backend", "visa"))
+        if rig.field.visa is not None and rig.field.visa.library.endswith("@sim"):
+            needed.append(("pyvisa_sim", "a pyvisa-sim library", "visa"))
+    return needed
+
+
 def load_rig_file(path: str | Path) -> RigFile:
     """Read and validate a rig file, and check that the files it names exist; raises
     :class:`RigFileError` with one line."""
@@ -213,6 +228,10 @@ def load_rig_file(path: str | Path) -> RigFile:
     except ValidationError as exc:
         raise RigFileError(f"{path}: {validation_message(RigFile, exc)}") from None
     rig._source_dir = str(path.resolve().parent)
+    for module, backend, extra in _needed_packages(rig):
+        if importlib.util.find_spec(module) is None:
+            raise RigFileError(f"{path}: {backend} needs the Python package {module}, which is not "
+                               f"installed: pip install 'oemtwin[{extra}]'")
     config = rig.config_path()
     if config is not None and not config.is_file():
         raise RigFileError(f"{path}: micromanager.config: no such file {config}")
