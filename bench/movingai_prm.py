@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from twin.mapping import LabeledMap
-from twin.planning.pathfinding import Discs, PathFinder
+from twin.planning.pathfinding import PRMStarPlanner
+from twin.planning.planner import Discs, PlanningWorld
 from twin.testing.movingai import read_map, read_scen
 
 
@@ -46,8 +47,9 @@ def main() -> int:
         pixels = np.kron(np.pad(free, 1, constant_values=False), np.ones((k, k), bool))
         resolution_um = args.cell_um / k
         labeled = LabeledMap.from_obstacles(~pixels, resolution_um)
-        finder = PathFinder(labeled.clearance_um, resolution_um, args.radius_um, args.milestones, 8,
-                            np.random.default_rng(args.seed))
+        finder = PRMStarPlanner(args.milestones, 8)
+        finder.prepare(PlanningWorld(labeled.clearance_um, resolution_um, args.radius_um),
+                       np.random.default_rng(args.seed))
         built_s = time.perf_counter() - started
         ratios, solved = [], 0
         started = time.perf_counter()

@@ -111,17 +111,25 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 def scenario_sha256(scenario: Scenario) -> str:
     """Hash of the validated scenario's canonical JSON (defaults included).
 
-    Sections that later versions added (``realtime``, ``faults``) enter it only when they
-    differ from their defaults, so that a scenario's hash, and its records, stay the same
-    across the versions that run it the same way.
+    Sections and keys that later versions added (``realtime``, ``faults``, the planner's
+    choice) enter it only when they differ from their defaults, so that a scenario's hash,
+    and its records, stay the same across the versions that run it the same way.
     """
     data = scenario.model_dump(mode="json")
-    for name in _ADDED_SECTIONS:
-        if data[name] == _DEFAULTS[name]:
-            del data[name]
+    for path, default in _ADDED:
+        *parents, key = path
+        holder = data
+        for parent in parents:
+            holder = holder[parent]
+        if holder[key] == default:
+            del holder[key]
     canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(canonical.encode()).hexdigest()
 
 
-_ADDED_SECTIONS = ("realtime", "faults")
-_DEFAULTS = {"realtime": RealtimeConfig().model_dump(mode="json"), "faults": []}
+_ADDED: tuple[tuple[tuple[str, ...], Any], ...] = (
+    (("realtime",), RealtimeConfig().model_dump(mode="json")),
+    (("faults",), []),
+    (("pathfinding", "planner"), "prm_star"),
+    (("pathfinding", "planner_options"), {}),
+)

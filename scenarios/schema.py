@@ -7,7 +7,7 @@ misspelt key is never silently ignored. Ranges are given as ``[low, high]``.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
@@ -235,6 +235,14 @@ class ModulesConfig(_Model):
 
 
 class PathfindingConfig(_Model):
+    planner: str = Field(
+        "prm_star", min_length=1,
+        description='the path planner: a built-in name ("prm_star", "grid_astar", "rrt_star", '
+        '"fmt_star", "prioritized"), a name registered under the entry-point group '
+        '"oemtwin.planners", or "package.module:Class"')
+    planner_options: dict[str, Any] = Field(
+        default_factory=dict, description="keyword arguments of the planner's constructor")
+    # The options of "prm_star" (kept from before planners were plug-ins):
     roadmap_milestones: Annotated[int, Field(ge=10)] = 3000
     connect_neighbours: Annotated[int, Field(ge=1)] = 12
 

@@ -9,7 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from twin.mapping import LabeledMap
-from twin.planning.pathfinding import Discs, PathFinder
+from twin.planning.pathfinding import PRMStarPlanner
+from twin.planning.planner import Discs, PlanningWorld, path_length_um
 
 RES = 6.0
 RADIUS = 60.0
@@ -26,10 +27,16 @@ def make_map(seed: int) -> LabeledMap:
     return LabeledMap.from_obstacles(canvas.astype(bool), RES)
 
 
+def prm(lm: LabeledMap, milestones: int, neighbours: int, seed: int) -> PRMStarPlanner:
+    planner = PRMStarPlanner(milestones, neighbours)
+    planner.prepare(PlanningWorld(lm.clearance_um, RES, RADIUS), np.random.default_rng(seed))
+    return planner
+
+
 @pytest.fixture(scope="module")
 def planner_and_map():
     lm = make_map(7)
-    return PathFinder(lm.clearance_um, RES, RADIUS, 800, 12, np.random.default_rng(1)), lm
+    return prm(lm, 800, 12, 1), lm
 
 
 def is_valid(path, lm, discs, radius, step_um=1.0):
@@ -74,20 +81,20 @@ def test_the_wall_is_gone_around(planner_and_map):
     path = planner.plan(start, goal, Discs.empty())
     assert path is not None and is_valid(path, lm, Discs.empty(), RADIUS)
     assert path[:, 1].max() > 200 * RES  # over the top of the wall
-    assert planner.path_length_um(path) > np.linalg.norm(goal - start)
+    assert path_length_um(path) > np.linalg.norm(goal - start)
 
 
 def test_a_goal_inside_an_obstacle_fails():
     lm = make_map(7)
-    planner = PathFinder(lm.clearance_um, RES, RADIUS, 300, 10, np.random.default_rng(0))
+    planner = prm(lm, 300, 10, 0)
     assert planner.plan(np.array([300.0, 300.0]), np.array([190 * RES, 100 * RES]), Discs.empty()) is None
 
 
 def test_roadmap_depends_only_on_map_and_seed():
     lm = make_map(3)
-    first = PathFinder(lm.clearance_um, RES, RADIUS, 300, 10, np.random.default_rng(5))
-    second = PathFinder(lm.clearance_um, RES, RADIUS, 300, 10, np.random.default_rng(5))
-    other = PathFinder(lm.clearance_um, RES, RADIUS, 300, 10, np.random.default_rng(6))
+    first = prm(lm, 300, 10, 5)
+    second = prm(lm, 300, 10, 5)
+    other = prm(lm, 300, 10, 6)
     assert np.array_equal(first.node_xy, second.node_xy)
     assert np.array_equal(first.edges, second.edges)
     assert not np.array_equal(first.node_xy, other.node_xy)

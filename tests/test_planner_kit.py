@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import HealthCheck, find, given, settings
 
-from twin.planning.pathfinding import Discs, PathFinder
+from twin.planning.pathfinding import PRMStarPlanner
+from twin.planning.planner import Discs, PlanningWorld
 from twin.testing.invariants import path_violations
 from twin.testing.strategies import PlanningProblem, planning_problems
 
@@ -20,8 +21,9 @@ def _violations(problem: PlanningProblem, path: np.ndarray | None) -> list[str]:
 @given(planning_problems(max_cells=14))
 def test_every_path_of_the_built_in_prm_star_keeps_the_invariants(problem: PlanningProblem) -> None:
     try:
-        finder = PathFinder(problem.clearance_um, problem.resolution_um, problem.radius_um, 400, 8,
-                            np.random.default_rng(0))
+        finder = PRMStarPlanner(400, 8)
+        finder.prepare(PlanningWorld(problem.clearance_um, problem.resolution_um, problem.radius_um),
+                       np.random.default_rng(0))
     except ValueError:  # no room at all for an OEM of this radius
         return
     path = finder.plan(problem.start_um, problem.goal_um, Discs.empty())

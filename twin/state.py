@@ -25,7 +25,7 @@ from scenarios.schema import Scenario
 from twin.calibration import LoopCalibration
 from twin.events import EventLog
 from twin.mapping import LabeledMap
-from twin.planning.pathfinding import PathFinder
+from twin.planning.planner import MultiOEMPlanner, SingleOEMPlanner
 from twin.planning.stage_motion import OperatingSpace
 from twin.registry import Movers, WanderDraws
 from twin.task import Harvest
@@ -107,7 +107,7 @@ class LoopState:
 
     # Set by initialisation (prepare):
     map: LabeledMap
-    pathfinder: PathFinder
+    planner: SingleOEMPlanner | MultiOEMPlanner
     harvest: Harvest
     movers: Movers
     wander: WanderDraws

@@ -19,7 +19,8 @@ from twin.interlock import Fault
 from twin.mapping import LabeledMap
 from twin.perception.pipeline import VisionPerception
 from twin.planning.assignment import assign_targets
-from twin.planning.pathfinding import Discs, PathFinder
+from twin.planning.planner import Discs, PlanningWorld, path_length_um, plan_one
+from twin.planning.registry import scenario_planner
 from twin.planning.stage_motion import OperatingSpace
 from twin.registry import Movers, WanderDraws
 from twin.state import LoopState
@@ -46,10 +47,11 @@ def prepare(state: LoopState, projector: Projector, labeled_map: LabeledMap, oem
     state.oem_xy = np.asarray(oem_xy, float).copy()
     state.oem_seen = np.asarray(seen, bool).copy()
     state.surveyed = bool(state.oem_seen.all())
-    state.pathfinder = PathFinder(labeled_map.clearance_um, resolution, state.clearance_radius_um,
-                                  sc.pathfinding.roadmap_milestones, sc.pathfinding.connect_neighbours,
-                                  stream(seed, STREAM_ROADMAP))
-    state.pathfinder.warm_up()  # prepare runs off the 500 Hz loop; the queries will not
+    state.planner = scenario_planner(sc.pathfinding)
+    state.planner.prepare(PlanningWorld(labeled_map.clearance_um, resolution,
+                                        state.clearance_radius_um, state.oem_radius_um,
+                                        sc.oems.max_speed_mm_s * 1e3),
+                          stream(seed, STREAM_ROADMAP))
     dropoff = Box.around(sc.areas.dropoff.center_mm, sc.areas.dropoff.size_mm)
     parking = Box.around(sc.areas.parking.center_mm, sc.areas.parking.size_mm)
     slots = parking_slots(parking, sc.areas.parking.slot_spacing_um, state.clearance_radius_um)
@@ -116,8 +118,8 @@ def assign_initial_targets(state: LoopState, now_s: float) -> None:
     cost = np.full((n_oems, n_targets), np.inf)
     for i in range(n_oems):
         for j in range(n_targets):
-            path = state.pathfinder.plan(state.oem_xy[i], harvest.targets_xy[j], Discs.empty())
-            cost[i, j] = state.pathfinder.path_length_um(path)
+            path = plan_one(state.planner, state.oem_xy[i], harvest.targets_xy[j], Discs.empty())
+            cost[i, j] = path_length_um(path)
     pairs = dict(assign_targets(cost))
     for i in range(n_oems):
         if i in pairs:

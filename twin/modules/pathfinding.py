@@ -1,7 +1,9 @@
 """Path-finding (III-F1; 2 Hz): replan every active OEM among moving obstacles and the others.
 
 Reads (snapshot): the moving obstacles' discs, the OEMs' observed positions,
-each active OEM's destination. Update: the new paths of the OEMs whose task is
+each active OEM's destination. The scenario's planner (``twin/planning/registry.py``)
+answers: one query an active OEM for a single-OEM planner (the others are discs), one
+query for all of them for a multi-OEM planner. Update: the new paths of the OEMs whose task is
 still the one planned for (a plan for an OEM that has failed, or whose
 destination changed meanwhile, is dropped), and the query counters.
 Offloadable: the queries run on a worker in wall-clock time.
@@ -14,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from twin.engine import Update
-from twin.planning.pathfinding import Discs
+from twin.planning.planner import Discs, MultiOEMPlanner, SingleOEMPlanner
+from twin.planning.registry import PlannerError
 from twin.state import LoopState
 
 
@@ -41,32 +44,13 @@ class PathfindingModule:
                                    self.state.oem_xy.copy(), goals)
 
     def compute(self, snapshot: PathfindingSnapshot) -> Update:
-        pathfinder = self.state.pathfinder
-        moving, oem_xy = snapshot.moving, snapshot.oem_xy
-        n_oems = len(oem_xy)
-        radius = self.state.oem_radius_um
-        blocked_moving = pathfinder.blocked_edges(moving)
-        # How many OEM discs block each edge, and which edges each OEM blocks: an OEM is
-        # not an obstacle to itself.
-        blocked_by_oem = [pathfinder.blocked_edge_ids(Discs(oem_xy[k:k + 1], np.array([radius])))
-                          for k in range(n_oems)]
-        oem_count = np.zeros(len(blocked_moving), np.int64)
-        for ids in blocked_by_oem:
-            oem_count[ids] += 1
-        # Open for OEM i: blocked by no moving obstacle and by no OEM but i itself.
-        open_all = ~(blocked_moving | (oem_count > 0))
-        plans: dict[int, np.ndarray | None] = {}
-        failures: dict[int, str | None] = {}
-        for i, (destination, phase) in snapshot.goals.items():
-            others = [k for k in range(n_oems) if k != i]
-            discs = Discs(np.vstack([moving.xy_um, oem_xy[others]]),
-                          np.concatenate([moving.radius_um, np.full(len(others), radius)]))
-            own = blocked_by_oem[i]
-            open_edges = open_all.copy()
-            open_edges[own[(oem_count[own] == 1) & ~blocked_moving[own]]] = True
-            plans[i] = pathfinder.plan(oem_xy[i], destination, discs, open_edges)
-            if plans[i] is None:
-                failures[i] = f"{pathfinder.last_failure}:{phase}"
+        planner = self.state.planner
+        if isinstance(planner, MultiOEMPlanner):
+            plans = self._plan_together(planner, snapshot)
+        else:
+            plans = self._plan_each(planner, snapshot)
+        failures = {i: f"{getattr(planner, 'last_failure', None) or 'none'}:{snapshot.goals[i][1]}"
+                    for i, path in plans.items() if path is None}
 
         def apply() -> None:
             state = self.state
@@ -80,9 +64,61 @@ class PathfindingModule:
                 if not task.active or not np.array_equal(task.destination_um, snapshot.goals[i][0]):
                     self.stale_updates += 1  # planned for a task that has changed since
                     continue
-                state.movers.set_path(i, path)
+                state.movers.set_path(i, None if len(path) == 0 else path)
 
         return apply
 
+    def _others(self, snapshot: PathfindingSnapshot, oems: list[int]) -> Discs:
+        radius = self.state.oem_radius_um
+        xy = snapshot.oem_xy[oems].reshape(-1, 2)
+        return snapshot.moving.plus(Discs(xy, np.full(len(xy), radius)))
+
+    def _plan_each(self, planner: SingleOEMPlanner, snapshot: PathfindingSnapshot
+                   ) -> dict[int, np.ndarray | None]:
+        """Each active OEM among the moving obstacles and the other OEMs."""
+        n_oems = len(snapshot.oem_xy)
+        plans: dict[int, np.ndarray | None] = {}
+        for i, (destination, _) in snapshot.goals.items():
+            discs = self._others(snapshot, [k for k in range(n_oems) if k != i])
+            plans[i] = checked_path(planner.plan(snapshot.oem_xy[i], destination, discs),
+                                    snapshot.oem_xy[i], destination)
+        return plans
+
+    def _plan_together(self, planner: MultiOEMPlanner, snapshot: PathfindingSnapshot
+                       ) -> dict[int, np.ndarray | None]:
+        """The active OEMs at once, among the moving obstacles and the inactive OEMs. An OEM
+        that its timed path makes wait holds still (an empty path) until a later replan."""
+        active = sorted(snapshot.goals)
+        resting = [k for k in range(len(snapshot.oem_xy)) if k not in snapshot.goals]
+        starts = snapshot.oem_xy[active].reshape(-1, 2)
+        goals = np.array([snapshot.goals[i][0] for i in active]).reshape(-1, 2)
+        timed = planner.plan_all(starts, goals, self._others(snapshot, resting))
+        if not isinstance(timed, list) or len(timed) != len(active):
+            raise PlannerError(f"{type(planner).__name__}.plan_all returned "
+                               f"{type(timed).__name__}, not a list of {len(active)} paths")
+        plans: dict[int, np.ndarray | None] = {}
+        for k, i in enumerate(active):
+            path = timed[k]
+            if path is None:
+                plans[i] = None
+            elif path.times_s[0] > 0.0:
+                plans[i] = np.zeros((0, 2))
+            else:
+                plans[i] = checked_path(path.points_um, starts[k], goals[k])
+        return plans
+
     def step(self, now_s: float) -> Update:
         return self.compute(self.read(now_s))
+
+
+def checked_path(path: object, start_um: np.ndarray, goal_um: np.ndarray) -> np.ndarray | None:
+    """A planner's answer as the loop takes it: None, or a finite (k >= 2, 2) float array
+    (anything else is a :class:`PlannerError`, never a silent wrong move)."""
+    if path is None:
+        return None
+    array = np.asarray(path, float)
+    if array.ndim != 2 or array.shape[1] != 2 or len(array) < 2 or not np.isfinite(array).all():
+        raise PlannerError(f"a planner returned a path of shape {array.shape} from "
+                           f"{np.round(start_um, 1).tolist()} to {np.round(goal_um, 1).tolist()}; "
+                           f"a path is a finite (k >= 2, 2) array in um, or None")
+    return array

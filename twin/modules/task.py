@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from twin.engine import Scheduler
+from twin.planning.planner import path_length_um
 from twin.state import LoopState
 from twin.task import OemTask, Phase, classify_stall
 
@@ -61,7 +62,7 @@ class TaskModule:
             state.last_inside_s[i] = now_s
         rules = state.scenario.failure
         path = state.movers.path_of(i)
-        remaining = (state.pathfinder.path_length_um(path) if path is not None
+        remaining = (path_length_um(path) if path is not None
                      else float(np.linalg.norm(state.oem_xy[i] - task.destination_um)))
         if remaining < task.best_remaining_um - rules.progress_um:
             task.best_remaining_um = remaining

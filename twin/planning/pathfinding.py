@@ -15,49 +15,13 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 from scipy.spatial import cKDTree
 
-from twin.steering import static_capsule_clear
-
-
-@njit(cache=True, nogil=True)
-def _segment_clear(clear_map, res, ax, ay, bx, by, radius) -> bool:
-    dx, dy = bx - ax, by - ay
-    length = math.hypot(dx, dy)
-    if length == 0.0:
-        return static_capsule_clear(clear_map, res, ax, ay, 1.0, 0.0, 0.0, radius)
-    return static_capsule_clear(clear_map, res, ax, ay, dx / length, dy / length, length, radius)
-
-
-@njit(cache=True, nogil=True)
-def _segments_clear(clear_map, res, a, b, radius) -> np.ndarray:
-    """clear[s]: :func:`_segment_clear` of segment a[s]-b[s]."""
-    clear = np.empty(a.shape[0], np.bool_)
-    for s in range(a.shape[0]):
-        clear[s] = _segment_clear(clear_map, res, a[s, 0], a[s, 1], b[s, 0], b[s, 1], radius)
-    return clear
-
-
-@njit(cache=True, nogil=True)
-def _segments_hit_discs(a: np.ndarray, b: np.ndarray, centres: np.ndarray, reach: np.ndarray
-                        ) -> np.ndarray:
-    """hit[s] is True if segment a[s]-b[s] passes closer than reach[d] to any centre[d]."""
-    hit = np.zeros(a.shape[0], np.bool_)
-    for s in range(a.shape[0]):
-        dx, dy = b[s, 0] - a[s, 0], b[s, 1] - a[s, 1]
-        length2 = dx * dx + dy * dy
-        for d in range(centres.shape[0]):
-            ox, oy = centres[d, 0] - a[s, 0], centres[d, 1] - a[s, 1]
-            t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
-            ex, ey = ox - t * dx, oy - t * dy
-            if ex * ex + ey * ey < reach[d] * reach[d]:
-                hit[s] = True
-                break
-    return hit
+from twin.planning.free_space import FreeSpace
+from twin.planning.planner import Discs, PlanningWorld
 
 
 @njit(cache=True, nogil=True)
@@ -199,18 +163,6 @@ def _motion_valid(clearance_um, resolution_um, threshold_um, longest_segment_um,
     return True
 
 
-@dataclass(frozen=True)
-class Discs:
-    """Moving obstacles seen by the planner: centres (um) and radii (um)."""
-
-    xy_um: np.ndarray
-    radius_um: np.ndarray
-
-    @staticmethod
-    def empty() -> Discs:
-        return Discs(np.zeros((0, 2)), np.zeros(0))
-
-
 def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius_um: float,
                           milestones: int, rng: np.random.Generator
                           ) -> tuple[np.ndarray, np.ndarray]:
@@ -306,26 +258,34 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
     return xy, np.asarray(edges, np.int64).reshape(-1, 2)
 
 
-class PathFinder:
-    """Shortest collision-free paths for one OEM size on one labeled map."""
+class PRMStarPlanner:
+    """The paper's planner (III-F1): a PRM* roadmap grown once a run, queried among discs.
 
-    def __init__(self, clearance_um: np.ndarray, resolution_um: float, radius_um: float,
-                 milestones: int, connect_neighbours: int, rng: np.random.Generator) -> None:
-        self.clearance_um = np.ascontiguousarray(clearance_um, np.float32)
-        self.resolution_um = float(resolution_um)
-        self.radius_um = float(radius_um)
-        self.connect_neighbours = connect_neighbours
+    ``milestones``: roadmap size; ``connect_neighbours``: milestones that a start or a goal
+    is linked to (the nearest visible ones).
+    """
+
+    def __init__(self, milestones: int = 3000, connect_neighbours: int = 12) -> None:
+        if milestones < 2 or connect_neighbours < 1:
+            raise ValueError(f"prm_star: milestones >= 2 and connect_neighbours >= 1, got "
+                             f"{milestones} and {connect_neighbours}")
+        self.milestones = int(milestones)
+        self.connect_neighbours = int(connect_neighbours)
         self.last_failure: str | None = None  # "start", "goal" or "graph" after a failed plan
+
+    def prepare(self, world: PlanningWorld, rng: np.random.Generator) -> None:
+        self.free = FreeSpace(world)
+        self.radius_um = self.free.radius_um
         self.node_xy, self.edges = grow_prm_star_roadmap(
-            self.clearance_um, resolution_um, radius_um, milestones, rng)
+            self.free.clearance_um, self.free.resolution_um, self.radius_um, self.milestones, rng)
         self._tree = cKDTree(self.node_xy)
         a, b = self.node_xy[self.edges[:, 0]], self.node_xy[self.edges[:, 1]]
         self._edge_a, self._edge_b = a, b
         self._edge_length = np.linalg.norm(b - a, axis=1)
-        rows, cols = self.clearance_um.shape
+        width_um, height_um = world.size_um
         self._cell_um = 400.0
-        self._grid_cols = int(cols * resolution_um / self._cell_um) + 1
-        self._grid_rows = int(rows * resolution_um / self._cell_um) + 1
+        self._grid_cols = int(width_um / self._cell_um) + 1
+        self._grid_rows = int(height_um / self._cell_um) + 1
         self._cell_start, self._cell_edges = _grid_edges(a, b, self._cell_um, self._grid_cols,
                                                          self._grid_rows)
         self._stamp = np.zeros(len(self.edges), np.bool_)
@@ -339,6 +299,15 @@ class PathFinder:
         self._indices = dst[order].astype(np.int64)
         self._edge_ids = ids[order].astype(np.int64)
         self._weights = self._edge_length[self._edge_ids]
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (or load) every kernel of a query now, with a throw-away disc: a first call
+        on a worker would hold the GIL while numba compiles. No state changes."""
+        disc = Discs(self.node_xy[:1].copy(), np.array([1.0]))
+        self.blocked_edge_ids(disc)
+        if len(self.node_xy) > 1:
+            self.free.segment_clear(self.node_xy[0], self.node_xy[1], disc)
 
     # ---- blocking by discs ----
     def blocked_edge_ids(self, discs: Discs) -> np.ndarray:
@@ -351,76 +320,43 @@ class PathFinder:
                                        self._grid_rows, np.ascontiguousarray(discs.xy_um, float),
                                        reach, self._stamp)
 
-    def warm_up(self) -> None:
-        """Compile (or load) every kernel of a query now, with a throw-away disc: a first call
-        on a worker would hold the GIL while numba compiles. No state changes."""
-        disc = Discs(self.node_xy[:1].copy(), np.array([1.0]))
-        self.blocked_edge_ids(disc)
-        if len(self.node_xy) > 1:
-            self.segment_clear(self.node_xy[0], self.node_xy[1], disc)
-
     def blocked_edges(self, discs: Discs) -> np.ndarray:
         """Bool mask of roadmap edges that the discs (inflated by the OEM radius) block."""
         mask = np.zeros(len(self.edges), bool)
         mask[self.blocked_edge_ids(discs)] = True
         return mask
 
-    def segment_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs,
-                      static_radius_um: float | None = None) -> bool:
-        radius = self.radius_um if static_radius_um is None else static_radius_um
-        return bool(self._segments_clear(np.asarray(a, float).reshape(1, 2),
-                                         np.asarray(b, float).reshape(1, 2), discs, radius)[0])
-
     def _links(self, point: np.ndarray, discs: Discs, is_start: bool) -> tuple[np.ndarray, np.ndarray]:
         k = min(self.connect_neighbours, len(self.node_xy))
         distances, nodes = self._tree.query(point, k=k)
         nodes, distances = np.atleast_1d(nodes), np.atleast_1d(distances)
-        static_radius = self.radius_um
-        if is_start:
-            # An OEM pushed close to a wall may still leave it: ask only that it gets no closer.
-            here = float(self.clearance_um[int(point[1] / self.resolution_um),
-                                           int(point[0] / self.resolution_um)])
-            static_radius = min(self.radius_um, here - 2 * self.resolution_um)
-            reach = discs.radius_um + self.radius_um
-            outside = np.linalg.norm(discs.xy_um - point, axis=1) >= reach
-            discs = Discs(discs.xy_um[outside], discs.radius_um[outside])
         ends = np.repeat(np.asarray(point, float)[None, :], len(nodes), axis=0)
         milestones = np.ascontiguousarray(self.node_xy[nodes])
         if is_start:
-            keep = self._segments_clear(ends, milestones, discs, static_radius)
+            # An OEM pushed close to a wall or into a disc may still leave it: ask only
+            # that it gets no closer.
+            keep = self.free.segments_clear(ends, milestones, self.free.discs_apart_from(point, discs),
+                                            self.free.start_radius(point))
         else:  # traced from the milestone, so that the goal itself must be in free space
-            keep = self._segments_clear(milestones, ends, discs, self.radius_um)
+            keep = self.free.segments_clear(milestones, ends, discs, self.radius_um)
         return nodes[keep].astype(np.int64), distances[keep].astype(float)
 
-    def _segments_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs, static_radius_um: float
-                        ) -> np.ndarray:
-        """:meth:`segment_clear` of each segment a[s]-b[s] (bool (k,)), in two compiled calls."""
-        clear = _segments_clear(self.clearance_um, self.resolution_um, a, b, static_radius_um)
-        if len(discs.xy_um):
-            reach = discs.radius_um + self.radius_um
-            clear &= ~_segments_hit_discs(a, b, np.ascontiguousarray(discs.xy_um, float), reach)
-        return clear
-
-    def plan(self, start_um: np.ndarray, goal_um: np.ndarray, discs: Discs,
-             open_edges: np.ndarray | None = None) -> np.ndarray | None:
-        """A collision-free polyline (k, 2) um from start to goal, or None if none was found.
-
-        ``open_edges``: the precomputed negation of the :meth:`blocked_edges` mask for ``discs``.
-        """
+    def plan(self, start_um: np.ndarray, goal_um: np.ndarray, obstacles: Discs) -> np.ndarray | None:
+        """A collision-free polyline (k, 2) um from start to goal, or None if none was found."""
         start = np.asarray(start_um, float)
         goal = np.asarray(goal_um, float)
-        goal_col, goal_row = int(goal[0] / self.resolution_um), int(goal[1] / self.resolution_um)
-        rows, cols = self.clearance_um.shape
         self.last_failure = None
-        if not (0 <= goal_row < rows and 0 <= goal_col < cols):
+        if not self.free.on_map(start):
+            self.last_failure = "start"
+            return None
+        if not self.free.on_map(goal):
             self.last_failure = "goal"
             return None
-        if self.segment_clear(start, goal, discs, self._start_radius(start)):
+        if self.free.segment_clear(start, goal, obstacles, self.free.start_radius(start)):
             return np.stack([start, goal])
-        if open_edges is None:
-            open_edges = ~self.blocked_edges(discs)
-        start_nodes, start_costs = self._links(start, discs, is_start=True)
-        goal_nodes, goal_costs = self._links(goal, discs, is_start=False)
+        open_edges = ~self.blocked_edges(obstacles)
+        start_nodes, start_costs = self._links(start, obstacles, is_start=True)
+        goal_nodes, goal_costs = self._links(goal, obstacles, is_start=False)
         if len(start_nodes) == 0:
             self.last_failure = "start"
             return None
@@ -433,28 +369,4 @@ class PathFinder:
             self.last_failure = "graph"
             return None
         path = np.vstack([start, self.node_xy[nodes], goal])
-        return self._shortcut(path, discs)
-
-    def _start_radius(self, start: np.ndarray) -> float:
-        here = float(self.clearance_um[int(start[1] / self.resolution_um),
-                                       int(start[0] / self.resolution_um)])
-        return min(self.radius_um, here - 2 * self.resolution_um)
-
-    def _shortcut(self, path: np.ndarray, discs: Discs) -> np.ndarray:
-        """Greedy visibility shortcut: from each kept vertex jump to the farthest visible one."""
-        kept = [0]
-        i = 0
-        last = len(path) - 1
-        while i < last:
-            j = last
-            radius = self._start_radius(path[0]) if i == 0 else self.radius_um
-            while j > i + 1 and not self.segment_clear(path[i], path[j], discs, radius):
-                j -= 1
-            kept.append(j)
-            i = j
-        return path[kept]
-
-    def path_length_um(self, path: np.ndarray | None) -> float:
-        if path is None:
-            return math.inf
-        return float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+        return self.free.shortcut(path, obstacles)

@@ -1,0 +1,113 @@
+"""Collision checks of straight segments against the clearance map and obstacle discs,
+shared by the built-in planners.
+
+    free = FreeSpace(world)
+    free.segment_clear(a_um, b_um, discs)        # a disc of world.radius_um swept a -> b
+    free.shortcut(path_um, discs)                # greedy visibility shortcut of a polyline
+
+A swept disc is clear of the static map when it never gets closer to an obstacle than its
+radius (sphere tracing on the clearance map, exact to half a pixel); an OEM that starts
+closer to a wall than ``world.radius_um`` may leave it but not approach it. A segment is
+clear of a disc of radius r when it keeps ``world.radius_um + r`` from its centre.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from twin.planning.planner import Discs, PlanningWorld
+from twin.steering import static_capsule_clear
+
+
+@njit(cache=True, nogil=True)
+def _segment_clear(clear_map, res, ax, ay, bx, by, radius) -> bool:
+    dx, dy = bx - ax, by - ay
+    length = math.hypot(dx, dy)
+    if length == 0.0:
+        return static_capsule_clear(clear_map, res, ax, ay, 1.0, 0.0, 0.0, radius)
+    return static_capsule_clear(clear_map, res, ax, ay, dx / length, dy / length, length, radius)
+
+
+@njit(cache=True, nogil=True)
+def segments_clear_of_map(clear_map, res, a, b, radius) -> np.ndarray:
+    """clear[s]: a disc of ``radius`` swept along segment a[s]-b[s] stays in free space."""
+    clear = np.empty(a.shape[0], np.bool_)
+    for s in range(a.shape[0]):
+        clear[s] = _segment_clear(clear_map, res, a[s, 0], a[s, 1], b[s, 0], b[s, 1], radius)
+    return clear
+
+
+@njit(cache=True, nogil=True)
+def segments_hit_discs(a: np.ndarray, b: np.ndarray, centres: np.ndarray, reach: np.ndarray
+                       ) -> np.ndarray:
+    """hit[s] is True if segment a[s]-b[s] passes closer than reach[d] to any centre[d]."""
+    hit = np.zeros(a.shape[0], np.bool_)
+    for s in range(a.shape[0]):
+        dx, dy = b[s, 0] - a[s, 0], b[s, 1] - a[s, 1]
+        length2 = dx * dx + dy * dy
+        for d in range(centres.shape[0]):
+            ox, oy = centres[d, 0] - a[s, 0], centres[d, 1] - a[s, 1]
+            t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
+            ex, ey = ox - t * dx, oy - t * dy
+            if ex * ex + ey * ey < reach[d] * reach[d]:
+                hit[s] = True
+                break
+    return hit
+
+
+class FreeSpace:
+    """Segment checks for a disc of ``world.radius_um`` on ``world``'s clearance map."""
+
+    def __init__(self, world: PlanningWorld) -> None:
+        self.world = world
+        self.clearance_um = np.ascontiguousarray(world.clearance_um, np.float32)
+        self.resolution_um = float(world.resolution_um)
+        self.radius_um = float(world.radius_um)
+
+    def on_map(self, xy_um: np.ndarray) -> bool:
+        return self.world.clearance_at(xy_um) > -math.inf
+
+    def start_radius(self, start_um: np.ndarray) -> float:
+        """The clearance a path from ``start_um`` must keep: the radius, or less for an OEM
+        already pushed closer to a wall (two pixels of slack: it may leave, not approach)."""
+        return min(self.radius_um, self.world.clearance_at(start_um) - 2 * self.resolution_um)
+
+    def discs_apart_from(self, point_um: np.ndarray, discs: Discs) -> Discs:
+        """The discs that do not already cover ``point_um`` (an OEM inside one may leave it)."""
+        reach = discs.radius_um + self.radius_um
+        outside = np.linalg.norm(discs.xy_um - point_um, axis=1) >= reach
+        return Discs(discs.xy_um[outside], discs.radius_um[outside])
+
+    def segments_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs, static_radius_um: float
+                       ) -> np.ndarray:
+        """Each segment a[s]-b[s] clear of the map (at ``static_radius_um``) and of the discs
+        (bool (k,)), in two compiled calls."""
+        clear = segments_clear_of_map(self.clearance_um, self.resolution_um, a, b, static_radius_um)
+        if len(discs.xy_um):
+            reach = discs.radius_um + self.radius_um
+            clear &= ~segments_hit_discs(a, b, np.ascontiguousarray(discs.xy_um, float), reach)
+        return clear
+
+    def segment_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs,
+                      static_radius_um: float | None = None) -> bool:
+        radius = self.radius_um if static_radius_um is None else static_radius_um
+        return bool(self.segments_clear(np.asarray(a, float).reshape(1, 2),
+                                        np.asarray(b, float).reshape(1, 2), discs, radius)[0])
+
+    def shortcut(self, path: np.ndarray, discs: Discs) -> np.ndarray:
+        """Greedy visibility shortcut: from each kept vertex jump to the farthest visible one.
+        The first segment may leave a wall that the start is close to."""
+        kept = [0]
+        i = 0
+        last = len(path) - 1
+        while i < last:
+            j = last
+            radius = self.start_radius(path[0]) if i == 0 else self.radius_um
+            while j > i + 1 and not self.segment_clear(path[i], path[j], discs, radius):
+                j -= 1
+            kept.append(j)
+            i = j
+        return path[kept]

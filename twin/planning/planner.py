@@ -1,0 +1,151 @@
+"""What a path planner is to oemtwin: a single-OEM and a multi-OEM interface.
+
+    class MyPlanner:                       # one OEM at a time
+        def prepare(self, world: PlanningWorld, rng: np.random.Generator) -> None: ...
+        def plan(self, start_um, goal_um, obstacles: Discs) -> np.ndarray | None: ...
+
+    class MyFleetPlanner:                  # all OEMs at once
+        def prepare(self, world: PlanningWorld, rng: np.random.Generator) -> None: ...
+        def plan_all(self, starts_um, goals_um, obstacles: Discs) -> list[TimedPath | None]: ...
+
+``prepare`` runs once a run, off the control loop, on the run's clearance map; ``rng`` is
+the run's own stream for the planner (a planner that draws from anything else -- numpy's
+global generator, OMPL's, the clock -- breaks the determinism the kit checks). A query
+answers within the control loop's period; its moving obstacles are discs.
+
+What a path promises (``twin/testing/invariants.py`` checks each one): it is a finite
+(k >= 2, 2) array in um that starts at the start and ends at the goal; every point of it
+lies on the map with a clearance of at least ``world.radius_um`` (or, from a start closer
+to a wall than that, no less than the start's); it keeps ``world.radius_um + r`` from the
+centre of every obstacle disc of radius r that does not already cover the start. None means
+"no path found". After a None a planner may name why in ``last_failure`` (a short word:
+"start", "goal", "graph", ...); the run record counts failures by it.
+
+Constructors take keyword options only (a scenario's ``[pathfinding] planner_options``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Discs:
+    """Obstacle discs seen by a planner: centres (n, 2) um and radii (n,) um."""
+
+    xy_um: np.ndarray
+    radius_um: np.ndarray
+
+    @staticmethod
+    def empty() -> Discs:
+        return Discs(np.zeros((0, 2)), np.zeros(0))
+
+    def __len__(self) -> int:
+        return len(self.xy_um)
+
+    def plus(self, other: Discs) -> Discs:
+        return Discs(np.vstack([self.xy_um, other.xy_um]),
+                     np.concatenate([self.radius_um, other.radius_um]))
+
+
+@dataclass(frozen=True)
+class PlanningWorld:
+    """The static world of one run, as every planner sees it.
+
+    ``clearance_um[row, col]``: distance (um) from pixel (row, col) to the nearest static
+    obstacle; pixel (row, col) covers x in [col, col + 1) * resolution_um and y likewise.
+    ``radius_um``: how far a path keeps from static obstacles (the OEM with its light
+    pattern). ``oem_disc_radius_um``: the disc that an OEM is to the others (the
+    multi-OEM interface keeps two OEMs ``radius_um + oem_disc_radius_um`` apart).
+    ``max_speed_um_s``: what a multi-OEM planner may assume for its timing.
+    """
+
+    clearance_um: np.ndarray
+    resolution_um: float
+    radius_um: float
+    oem_disc_radius_um: float = -1.0  # below zero: radius_um
+    max_speed_um_s: float = 100.0
+
+    def __post_init__(self) -> None:
+        if self.oem_disc_radius_um < 0:
+            object.__setattr__(self, "oem_disc_radius_um", self.radius_um)
+        if self.clearance_um.ndim != 2 or self.resolution_um <= 0 or self.radius_um <= 0:
+            raise ValueError(f"a planning world needs a 2-D clearance map, a positive resolution "
+                             f"and radius; got shape {self.clearance_um.shape}, "
+                             f"{self.resolution_um} um, {self.radius_um} um")
+
+    @property
+    def size_um(self) -> tuple[float, float]:
+        rows, cols = self.clearance_um.shape
+        return cols * self.resolution_um, rows * self.resolution_um
+
+    def clearance_at(self, xy_um: np.ndarray) -> float:
+        """The map's clearance at a point (um); -inf off the map."""
+        col = math.floor(float(xy_um[0]) / self.resolution_um)
+        row = math.floor(float(xy_um[1]) / self.resolution_um)
+        rows, cols = self.clearance_um.shape
+        if not (0 <= row < rows and 0 <= col < cols):
+            return -math.inf
+        return float(self.clearance_um[row, col])
+
+
+@dataclass(frozen=True)
+class TimedPath:
+    """A path with times: the OEM waits at ``points_um[0]`` until ``times_s[0]``, moves
+    linearly between consecutive points, and stays at the last point after ``times_s[-1]``.
+    ``times_s`` is nondecreasing, in s from the query."""
+
+    points_um: np.ndarray
+    times_s: np.ndarray
+
+    def position_at(self, t_s: np.ndarray) -> np.ndarray:
+        """Positions (m, 2) um at times ``t_s`` (m,)."""
+        t = np.asarray(t_s, float)
+        return np.stack([np.interp(t, self.times_s, self.points_um[:, 0]),
+                         np.interp(t, self.times_s, self.points_um[:, 1])], axis=1)
+
+    @staticmethod
+    def at_speed(points_um: np.ndarray, speed_um_s: float, start_s: float = 0.0) -> TimedPath:
+        """``points_um`` travelled at a constant speed after waiting until ``start_s``."""
+        if speed_um_s <= 0:
+            raise ValueError(f"a speed is positive, got {speed_um_s} um/s")
+        points = np.asarray(points_um, float)
+        steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        return TimedPath(points, start_s + np.concatenate([[0.0], np.cumsum(steps)]) / speed_um_s)
+
+
+@runtime_checkable
+class SingleOEMPlanner(Protocol):
+    def prepare(self, world: PlanningWorld, rng: np.random.Generator) -> None: ...
+
+    def plan(self, start_um: np.ndarray, goal_um: np.ndarray, obstacles: Discs
+             ) -> np.ndarray | None: ...
+
+
+@runtime_checkable
+class MultiOEMPlanner(Protocol):
+    def prepare(self, world: PlanningWorld, rng: np.random.Generator) -> None: ...
+
+    def plan_all(self, starts_um: np.ndarray, goals_um: np.ndarray, obstacles: Discs
+                 ) -> list[TimedPath | None]: ...
+
+
+def path_length_um(path: np.ndarray | None) -> float:
+    """Length of a polyline (um); inf for no path."""
+    if path is None:
+        return math.inf
+    return float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+
+
+def plan_one(planner: SingleOEMPlanner | MultiOEMPlanner, start_um: np.ndarray,
+             goal_um: np.ndarray, obstacles: Discs) -> np.ndarray | None:
+    """One OEM's path from either kind of planner (a multi-OEM one asked for a fleet of one)."""
+    if isinstance(planner, MultiOEMPlanner):
+        timed = planner.plan_all(np.asarray(start_um, float).reshape(1, 2),
+                                 np.asarray(goal_um, float).reshape(1, 2), obstacles)[0]
+        return None if timed is None else timed.points_um
+    return planner.plan(start_um, goal_um, obstacles)
