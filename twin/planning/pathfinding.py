@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import heapq
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 from scipy.spatial import cKDTree
 
 from twin.planning.free_space import FreeSpace
+from twin.planning.ompl_space import OmplSpace
 from twin.planning.planner import Discs, PlanningWorld
 
 
@@ -138,123 +140,60 @@ def _astar(xy, indptr, indices, weights, edge_ids, edge_ok, start_nodes, start_c
     return out
 
 
-@njit(cache=True, nogil=True)
-def _state_valid(clearance_um, resolution_um, threshold_um, x, y) -> bool:
-    col, row = int(x / resolution_um), int(y / resolution_um)
-    return (0 <= row < clearance_um.shape[0] and 0 <= col < clearance_um.shape[1]
-            and clearance_um[row, col] >= threshold_um)
-
-
-@njit(cache=True, nogil=True)
-def _motion_valid(clearance_um, resolution_um, threshold_um, longest_segment_um, x1, y1, x2,
-                  y2) -> bool:
-    """OMPL's DiscreteMotionValidator on a 2-D real vector space, to the bit: the end state,
-    then the states at j / n of the way for j = 1 .. n - 1, n = ceil(distance / longest
-    valid segment) (its bisection order only decides which invalid state it finds first)."""
-    if not _state_valid(clearance_um, resolution_um, threshold_um, x2, y2):
-        return False
-    dx, dy = x1 - x2, y1 - y2
-    segments = int(math.ceil(math.sqrt(dx * dx + dy * dy) / longest_segment_um))
-    for j in range(1, segments):
-        t = float(j) / float(segments)
-        if not _state_valid(clearance_um, resolution_um, threshold_um, x1 + (x2 - x1) * t,
-                            y1 + (y2 - y1) * t):
-            return False
-    return True
-
-
 def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius_um: float,
                           milestones: int, rng: np.random.Generator
                           ) -> tuple[np.ndarray, np.ndarray]:
     """Milestones (V, 2) um and undirected edges (E, 2) of an OMPL PRM* roadmap over S_f."""
     from ompl import base as ob
     from ompl import geometric as og
-    from ompl import util as ou
 
-    ou.setLogLevel(ou.LogLevel.LOG_WARN)
-    rows, cols = clearance_um.shape
-    width, height = cols * resolution_um, rows * resolution_um
-    step_um = 2.0 * resolution_um
-    # Motions are checked every step_um: between two checked states clearance
-    # can dip by at most step_um/2, so the states need that much more.
-    threshold = radius_um + 0.5 * step_um + resolution_um
+    with OmplSpace(clearance_um, resolution_um, radius_um) as problem:
+        threshold = problem.threshold_um
+        free_rows, free_cols = np.nonzero(clearance_um >= threshold)
+        if len(free_rows) == 0:
+            raise ValueError("the map has no free space for an OEM")
 
-    def valid(state) -> bool:
-        return _state_valid(clearance_um, resolution_um, threshold, state[0], state[1])
+        class SeededSampler(ob.ValidStateSampler):
+            """Uniform valid states drawn from the run's generator (not OMPL's global RNG)."""
 
-    space = ob.RealVectorStateSpace(2)
-    bounds = ob.RealVectorBounds(2)
-    bounds.setLow(0, 0.0)
-    bounds.setHigh(0, width)
-    bounds.setLow(1, 0.0)
-    bounds.setHigh(1, height)
-    space.setBounds(bounds)
-    setup = og.SimpleSetup(space)
-    setup.setStateValidityChecker(valid)
-    info = setup.getSpaceInformation()
-    info.setStateValidityCheckingResolution(step_um / max(width, height))
-    free_rows, free_cols = np.nonzero(clearance_um >= threshold)
-    if len(free_rows) == 0:
-        raise ValueError("the map has no free space for an OEM")
+            def __init__(self, space_information: Any) -> None:
+                super().__init__(space_information)
+                self.setName("seeded")
 
-    class SeededSampler(ob.ValidStateSampler):
-        """Uniform valid states drawn from the run's generator (not OMPL's global RNG)."""
+            def sample(self, state: Any) -> bool:
+                k = int(rng.integers(len(free_rows)))
+                jitter = rng.uniform(0.0, resolution_um, 2)
+                state_x = free_cols[k] * resolution_um + jitter[0]
+                state_y = free_rows[k] * resolution_um + jitter[1]
+                state[0] = state_x
+                state[1] = state_y
+                col, row = int(state_x / resolution_um), int(state_y / resolution_um)
+                return bool(clearance_um[row, col] >= threshold)
 
-        def __init__(self, space_information) -> None:
-            super().__init__(space_information)
-            self.setName("seeded")
+            def sampleNear(self, state: Any, near: Any, distance: float) -> bool:
+                return False
 
-        def sample(self, state) -> bool:
-            k = int(rng.integers(len(free_rows)))
-            jitter = rng.uniform(0.0, resolution_um, 2)
-            state_x = free_cols[k] * resolution_um + jitter[0]
-            state_y = free_rows[k] * resolution_um + jitter[1]
-            state[0] = state_x
-            state[1] = state_y
-            col, row = int(state_x / resolution_um), int(state_y / resolution_um)
-            return bool(clearance_um[row, col] >= threshold)
+        def allocate(space_information: Any) -> SeededSampler:
+            sampler = SeededSampler(space_information)
+            problem.keep.append(sampler)
+            return sampler
 
-        def sampleNear(self, state, near, distance) -> bool:
-            return False
-
-    samplers: list[ob.ValidStateSampler] = []
-
-    def allocate(space_information):
-        sampler = SeededSampler(space_information)
-        samplers.append(sampler)
-        return sampler
-
-    info.setValidStateSamplerAllocator(allocate)
-    space.setup()
-    longest_segment_um = space.getLongestValidSegmentLength()
-
-    class GridMotionValidator(ob.MotionValidator):
-        """OMPL's discrete motion check in one compiled call: a Python state-validity
-        callback per checked state cost millions of calls a roadmap."""
-
-        def checkMotion(self, s1, s2) -> bool:
-            return _motion_valid(clearance_um, resolution_um, threshold, longest_segment_um,
-                                 s1[0], s1[1], s2[0], s2[1])
-
-    motion_validator = GridMotionValidator(info)
-    info.setMotionValidator(motion_validator)
-    planner = og.PRMstar(info)
-    setup.setPlanner(planner)
-    setup.setup()
-    planner.growRoadmapPtc(ob.PlannerTerminationCondition(
-        lambda grown=planner: grown.milestoneCount() >= milestones))
-    data = ob.PlannerData(info)
-    planner.getPlannerData(data)
-    count = data.numVertices()
-    xy = np.empty((count, 2))
-    edges: list[tuple[int, int]] = []
-    for v in range(count):
-        state = data.getVertex(v).getState()
-        xy[v] = state[0], state[1]
-        edges.extend((v, int(w)) for w in data.getEdges(v) if w > v)
-    # Release OMPL objects now, inside this scope, so none outlive the interpreter.
-    samplers.clear()
-    del data, planner, setup, info, space, bounds, motion_validator
+        problem.info.setValidStateSamplerAllocator(allocate)
+        planner = og.PRMstar(problem.info)
+        problem.setup.setPlanner(planner)
+        problem.setup.setup()
+        planner.growRoadmapPtc(ob.PlannerTerminationCondition(
+            lambda grown=planner: grown.milestoneCount() >= milestones))
+        data = ob.PlannerData(problem.info)
+        planner.getPlannerData(data)
+        count = data.numVertices()
+        xy = np.empty((count, 2))
+        edges: list[tuple[int, int]] = []
+        for v in range(count):
+            state = data.getVertex(v).getState()
+            xy[v] = state[0], state[1]
+            edges.extend((v, int(w)) for w in data.getEdges(v) if w > v)
+        del data, planner, state
     return xy, np.asarray(edges, np.int64).reshape(-1, 2)
 
 
