@@ -118,6 +118,32 @@ class TimedPath:
         return TimedPath(points, start_s + np.concatenate([[0.0], np.cumsum(steps)]) / speed_um_s)
 
 
+def first_conflict_s(a: TimedPath, b: TimedPath, separation_um: float) -> float | None:
+    """The first time (s) at which ``a`` and ``b`` come closer than ``separation_um``, or
+    None. Sampled at every point's time and in between at steps in which neither moves more
+    than a quarter separation (so the two close in by at most half a separation unseen)."""
+    def top_speed(path: TimedPath) -> float:
+        steps = np.linalg.norm(np.diff(path.points_um, axis=0), axis=1)
+        durations = np.diff(path.times_s)
+        moving = steps > 0
+        if not moving.any():
+            return 0.0
+        if np.any(durations[moving] <= 0):
+            return math.inf
+        return float(np.max(steps[moving] / durations[moving]))
+
+    speed = max(top_speed(a), top_speed(b))
+    if speed == math.inf:
+        raise ValueError("a timed path jumps: a step of positive length takes no time")
+    end_s = max(float(a.times_s[-1]), float(b.times_s[-1]))
+    step_s = 0.25 * separation_um / speed if speed > 0 else max(end_s, 1.0)
+    times = np.unique(np.concatenate([np.arange(0.0, end_s, step_s), [end_s], a.times_s,
+                                      b.times_s]))
+    gaps = np.linalg.norm(a.position_at(times) - b.position_at(times), axis=1)
+    close = np.nonzero(gaps < separation_um)[0]
+    return None if len(close) == 0 else float(times[close[0]])
+
+
 @runtime_checkable
 class SingleOEMPlanner(Protocol):
     def prepare(self, world: PlanningWorld, rng: np.random.Generator) -> None: ...
