@@ -60,6 +60,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="override the scenario's calibration: nominal, measure, truth or a file")
     run.add_argument("--rig", type=Path, default=None,
                      help="a rig file: the devices to drive (default: the twin in process)")
+    run.add_argument("--planner", default=None, metavar="P",
+                     help="override the scenario's path planner: a built-in name or "
+                          "package.module:Class (its options stay the scenario's)")
     sweep = sub.add_parser("sweep", help="run seeds 0..N-1 in parallel and print Table I")
     sweep.add_argument("scenario")
     sweep.add_argument("--repeats", type=int, required=True)
@@ -69,6 +72,8 @@ def _parser() -> argparse.ArgumentParser:
                        help="override the scenario's perception")
     sweep.add_argument("--calibration", default=None, metavar="C",
                        help="override the scenario's calibration: nominal, measure or truth (per seed)")
+    sweep.add_argument("--planner", default=None, metavar="P",
+                       help="override the scenario's path planner")
     calibrate = sub.add_parser("calibrate", help="calibrate the simulated rig's camera, stage and "
                                "projector (III-C); writes calibration.json and rig_truth.json beside it")
     calibrate.add_argument("scenario", nargs="?", default=None,
@@ -114,10 +119,11 @@ def main(argv: list[str] | None = None) -> int:
     """The command line; bad input of any kind exits 2 with one line on stderr."""
     from twin.calibration.camera import CalibrationError
     from twin.calibration.file import CalibrationFileError
+    from twin.planning.registry import PlannerError
 
     try:
         return _main(argv)
-    except (ScenarioError, CalibrationError, CalibrationFileError) as exc:
+    except (ScenarioError, CalibrationError, CalibrationFileError, PlannerError) as exc:
         print(f"oemtwin: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
@@ -139,11 +145,18 @@ def _main(argv: list[str] | None) -> int:
         scenario = scenario.model_copy(update={"perception": args.perception})
     if getattr(args, "calibration", None) is not None:
         scenario = _with_calibration(scenario, args.calibration)
+    if getattr(args, "planner", None) is not None:
+        scenario = scenario.model_copy(update={"pathfinding": scenario.pathfinding.model_copy(
+            update={"planner": args.planner})})
     calibration_path = scenario.calibration_path()
     if calibration_path is not None and args.command in ("run", "sweep"):
         from twin.calibration.file import read_calibration
 
         read_calibration(calibration_path)  # a bad file fails before anything starts
+    if args.command in ("run", "sweep"):
+        from twin.planning.registry import scenario_planner
+
+        scenario_planner(scenario.pathfinding)  # so does a planner that cannot be built
     if args.command == "calibrate":
         return _calibrate(scenario, args.seed, args.out)
     if args.command == "run":

@@ -113,9 +113,11 @@ class _OmplQueryPlanner:
 
 class RRTStarPlanner(_OmplQueryPlanner):
     """OMPL's RRT* (``og.RRTstar``): ``iterations`` per query, ``range_um`` the longest
-    extension (None: OMPL's default), ``goal_bias`` the share of samples at the goal."""
+    extension (None: eight clearance radii; OMPL's own default, a fifth of the map, made
+    each motion check on the paper's map 25 times dearer), ``goal_bias`` the share of
+    samples at the goal."""
 
-    def __init__(self, iterations: int = 5000, range_um: float | None = None,
+    def __init__(self, iterations: int = 1000, range_um: float | None = None,
                  goal_bias: float = 0.05, shortcut: bool = True) -> None:
         super().__init__(shortcut)
         if iterations < 1 or not 0.0 <= goal_bias <= 1.0 or (range_um is not None and range_um <= 0):
@@ -128,8 +130,7 @@ class RRTStarPlanner(_OmplQueryPlanner):
 
         planner = og.RRTstar(info)
         planner.setGoalBias(self.goal_bias)
-        if self.range_um is not None:
-            planner.setRange(self.range_um)
+        planner.setRange(self.range_um if self.range_um is not None else 8.0 * self.free.radius_um)
         return planner
 
     def _terminate(self, planner: Any) -> Any:

@@ -100,6 +100,7 @@ def _prepared(factory: Callable[[], Any], world: PlanningWorld, seed: int) -> An
 def _run(check: str, strategy: st.SearchStrategy[Any], broken: Callable[[Any], list[str]],
          examples: int, seed: int) -> None:
     """Search for an example that ``broken`` finds faults in; raise with it, shrunk."""
+    __tracebackhide__ = True  # pytest shows the counterexample, not the kit's frames
     try:
         counterexample = find(strategy, lambda example: bool(broken(example)),
                               settings=settings(max_examples=examples, database=None, deadline=None,
@@ -110,21 +111,39 @@ def _run(check: str, strategy: st.SearchStrategy[Any], broken: Callable[[Any], l
     raise PlannerCheckFailed(check, counterexample, broken(counterexample))
 
 
+SINGLE_CHECKS = ("paths", "blocked ends", "determinism")
+FLEET_CHECKS = ("fleet", "determinism")
+
+
+def checks_for(planner: object) -> tuple[str, ...]:
+    """The names of the checks that apply to ``planner``'s kind."""
+    kind = planner_kind(type(planner))
+    if kind is None:
+        raise TypeError(f"{type(planner).__name__}: not a planner (it needs prepare() and plan() "
+                        f"or plan_all())")
+    return FLEET_CHECKS if kind == "multi" else SINGLE_CHECKS
+
+
 def check_planner(source: PlannerSource, options: dict[str, Any] | None = None,
                   examples: int = 100, seed: int = 0, max_length_factor: float | None = None,
-                  min_success_rate: float = 0.0, max_cells: int = 16) -> CheckReport:
-    """Run every check (see the module) with ``examples`` hypothesis examples each; raise
-    :class:`PlannerCheckFailed` on the first failure, else return the report."""
+                  min_success_rate: float = 0.0, max_cells: int = 16,
+                  checks: tuple[str, ...] | None = None) -> CheckReport:
+    """Run the checks (see the module; default: all that apply) with ``examples``
+    hypothesis examples each; raise :class:`PlannerCheckFailed` on the first failure, else
+    return the report. Completeness is measured by the "paths" and "fleet" checks."""
+    __tracebackhide__ = True
     factory, name = _factory(source, options)
     sample = factory()
-    kind = planner_kind(type(sample)) or "none"
-    if kind == "none":
-        raise TypeError(f"{name}: not a planner (it needs prepare() and plan() or plan_all())")
-    report = CheckReport(name, kind)
+    applicable = checks_for(sample)
+    chosen = applicable if checks is None else checks
+    unknown = [c for c in chosen if c not in applicable]
+    if unknown:
+        raise ValueError(f"{name}: no check {unknown[0]!r} for its kind; it has {applicable}")
+    report = CheckReport(name, planner_kind(type(sample)) or "single")
     if isinstance(sample, MultiOEMPlanner):
-        _check_fleet(factory, report, examples, seed, max_cells)
+        _check_fleet(factory, report, examples, seed, max_cells, chosen)
     else:
-        _check_single(factory, report, examples, seed, max_length_factor, max_cells)
+        _check_single(factory, report, examples, seed, max_length_factor, max_cells, chosen)
     if report.success_rate < min_success_rate:
         raise PlannerCheckFailed("completeness", f"{report.solvable} solvable problems", [
             (f"solved {report.solved} of {report.solvable} ({100 * report.success_rate:.1f} %), "
@@ -137,7 +156,8 @@ def _answer(planner: Any, problem: PlanningProblem) -> np.ndarray | None:
 
 
 def _check_single(factory: Callable[[], Any], report: CheckReport, examples: int, seed: int,
-                  max_length_factor: float | None, max_cells: int) -> None:
+                  max_length_factor: float | None, max_cells: int, checks: tuple[str, ...]
+                  ) -> None:
     generating = [True]  # counts only while hypothesis generates, not while it shrinks
 
     def paths(problem: PlanningProblem) -> list[str]:
@@ -191,16 +211,19 @@ def _check_single(factory: Callable[[], Any], report: CheckReport, examples: int
                     f"differently: {_short(a)} and {_short(b)}")]
         return []
 
-    _run("paths", planning_problems(max_cells=max_cells, moving_obstacles=True), paths,
-         examples, seed)
-    _run("blocked ends", planning_problems(max_cells=max_cells, blocked_end=True), blocked,
-         max(10, examples // 5), seed)
-    _run("determinism", planning_problems(max_cells=max_cells, moving_obstacles=True),
-         deterministic, max(10, examples // 5), seed)
+    if "paths" in checks:
+        _run("paths", planning_problems(max_cells=max_cells, moving_obstacles=True), paths,
+             examples, seed)
+    if "blocked ends" in checks:
+        _run("blocked ends", planning_problems(max_cells=max_cells, blocked_end=True), blocked,
+             max(10, examples // 5), seed)
+    if "determinism" in checks:
+        _run("determinism", planning_problems(max_cells=max_cells, moving_obstacles=True),
+             deterministic, max(10, examples // 5), seed)
 
 
 def _check_fleet(factory: Callable[[], Any], report: CheckReport, examples: int, seed: int,
-                 max_cells: int) -> None:
+                 max_cells: int, checks: tuple[str, ...]) -> None:
     def fleet(problem: FleetProblem) -> list[str]:
         planner = _prepared(factory, problem.world, seed)
         if planner is None:
@@ -228,9 +251,11 @@ def _check_fleet(factory: Callable[[], Any], report: CheckReport, examples: int,
             for p, q in zip(a, b, strict=False))
         return [] if same else ["two planners prepared with the same seed answered differently"]
 
-    _run("fleet", fleet_problems(max_cells=max_cells), fleet, examples, seed)
-    _run("determinism", fleet_problems(max_cells=max_cells), deterministic,
-         max(10, examples // 5), seed)
+    if "fleet" in checks:
+        _run("fleet", fleet_problems(max_cells=max_cells), fleet, examples, seed)
+    if "determinism" in checks:
+        _run("determinism", fleet_problems(max_cells=max_cells), deterministic,
+             max(10, examples // 5), seed)
 
 
 def _short(path: np.ndarray | None) -> str:
