@@ -445,8 +445,7 @@ def _result(scenario: Scenario, seed: int, controller: Controller, rig: Simulate
         "oems": oems,
         "targets": {"count": len(controller.targets_xy),
                     "released": int((controller.target_state == 3).sum())},
-        "pathfinding": {"queries": controller.state.query_count,
-                        "failures": controller.state.query_failures},
+        "pathfinding": _pathfinding_record(scenario, controller),
         "stage_moves": controller.state.stage_moves,
         "servo_restarts": controller.state.servo_restarts,
         "physics": scenario.physics,
@@ -458,3 +457,15 @@ def _result(scenario: Scenario, seed: int, controller: Controller, rig: Simulate
         record["vision"] = score.summary()
     record["metrics"] = table_one_metrics(record)
     return record
+
+
+def _pathfinding_record(scenario: Scenario, controller: Controller) -> dict[str, Any]:
+    """Queries and failures; the planner and its options when they are not the paper's PRM*
+    (records of the paper's planner stay as they were before planners were plug-ins)."""
+    section: dict[str, Any] = {"queries": controller.state.query_count,
+                               "failures": controller.state.query_failures}
+    config = scenario.pathfinding
+    if config.planner != "prm_star" or config.planner_options:
+        section["planner"] = config.planner
+        section["planner_options"] = dict(config.planner_options)
+    return section

@@ -141,7 +141,8 @@ class RRTStarPlanner(_OmplQueryPlanner):
 
 
 class FMTStarPlanner(_OmplQueryPlanner):
-    """OMPL's FMT* (``og.FMT``): one batch of ``samples`` states per query."""
+    """OMPL's FMT* (``og.FMT``): one batch of ``samples`` states per query (not extended:
+    a query that the batch does not solve fails)."""
 
     def __init__(self, samples: int = 1000, shortcut: bool = True) -> None:
         super().__init__(shortcut)
@@ -154,6 +155,9 @@ class FMTStarPlanner(_OmplQueryPlanner):
 
         planner = og.FMT(info)
         planner.setNumSamples(self.samples)
+        # Extended FMT* (OMPL's default) adds samples until it succeeds: on a query without
+        # a solution it never stops, and grows without bound.
+        planner.setExtendedFMT(False)
         return planner
 
     def _terminate(self, planner: Any) -> Any:

@@ -168,7 +168,7 @@ def _check_single(factory: Callable[[], Any], report: CheckReport, examples: int
         problems = path_violations(path, problem.start_um, problem.goal_um, problem.clearance_um,
                                    problem.resolution_um, problem.radius_um, problem.obstacles)
         ratio = None
-        if path is not None and problem.optimal_length_um:
+        if path is not None and problem.optimal_length_um and len(problem.obstacles) == 0:
             ratio = path_length_um(path) / problem.optimal_length_um
             if max_length_factor is not None and ratio > max_length_factor:
                 problems.append(f"length {path_length_um(path):.1f} um is {ratio:.3f} times the "

@@ -1,0 +1,143 @@
+"""Planners as plug-ins: the registry, the scenario's choice, the interface's errors, and
+paper-simulation end to end with each built-in planner."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from scenarios import load_scenario, scenario_sha256
+from twin.mapping import LabeledMap
+from twin.planning.planner import Discs, MultiOEMPlanner, PlanningWorld, path_length_um
+from twin.planning.registry import BUILT_IN, PlannerError, make_planner, planner_names
+from twin.testing.invariants import path_violations
+
+
+def _world() -> PlanningWorld:
+    obstacles = np.zeros((200, 300), bool)
+    obstacles[:, :3] = obstacles[:, -3:] = obstacles[:3, :] = obstacles[-3:, :] = True
+    obstacles[:150, 140:160] = True  # a wall to go around
+    return PlanningWorld(LabeledMap.from_obstacles(obstacles, 10.0).clearance_um, 10.0, 60.0)
+
+
+@pytest.mark.parametrize("name", sorted(BUILT_IN))
+def test_each_built_in_planner_goes_around_a_wall_and_repeats_itself(name) -> None:
+    world = _world()
+    start, goal = np.array([700.0, 500.0]), np.array([2300.0, 500.0])
+    answers = []
+    for _ in range(2):
+        planner = make_planner(name)
+        planner.prepare(world, np.random.default_rng(3))
+        if isinstance(planner, MultiOEMPlanner):
+            timed = planner.plan_all(start[None], goal[None], Discs.empty())[0]
+            path = None if timed is None else timed.points_um
+        else:
+            path = planner.plan(start, goal, Discs.empty())
+        assert path is not None
+        assert path_violations(path, start, goal, world.clearance_um, 10.0, 60.0) == []
+        assert path[:, 1].max() > 1500.0  # over the top of the wall
+        answers.append(path)
+    assert np.array_equal(*answers)
+    assert path_length_um(answers[0]) < 1.2 * (2 * 1500 - 1000 + 1600)
+
+
+def _fake_distribution(tmp_path, monkeypatch, name: str, target: str) -> None:
+    """A package that registers ``name`` under the oemtwin.planners entry-point group."""
+    info = tmp_path / "fake_planners-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: fake-planners\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text(f"[oemtwin.planners]\n{name} = {target}\n")
+    (tmp_path / "fake_planners.py").write_text(textwrap.dedent("""
+        from twin.planning.grid_astar import GridAStarPlanner
+
+        class Coarse(GridAStarPlanner):
+            def __init__(self, cell_um=80.0):
+                super().__init__(cell_um=cell_um)
+        """))
+    monkeypatch.syspath_prepend(str(tmp_path))
+
+
+def test_planners_come_by_name_by_module_path_and_by_entry_point(tmp_path, monkeypatch) -> None:
+    assert type(make_planner("grid_astar")).__name__ == "GridAStarPlanner"
+    by_path = make_planner("twin.planning.grid_astar:GridAStarPlanner", {"cell_um": 5.0})
+    assert by_path.cell_um_option == 5.0  # type: ignore[union-attr]
+    _fake_distribution(tmp_path, monkeypatch, "coarse", "fake_planners:Coarse")
+    assert "coarse" in planner_names()
+    assert make_planner("coarse").cell_um_option == 80.0  # type: ignore[union-attr]
+
+
+@pytest.mark.parametrize(("spec", "options", "words"), [
+    ("nope", None, "not a built-in name"),
+    ("no_such_module:Planner", None, "cannot import no_such_module: ModuleNotFoundError"),
+    ("twin.planning.grid_astar:Missing", None, "has no Missing"),
+    ("twin.planning.grid_astar:math", None, "is not a class"),
+    ("twin.planning.planner:Discs", None, "is not a planner"),
+    ("grid_astar", {"cell_size": 5}, "unexpected keyword argument 'cell_size'"),
+    ("grid_astar", {"cell_um": -1.0}, "cell_um must be positive"),
+    ("prioritized", {"single": "prioritized"}, "not a single-OEM planner"),
+])
+def test_a_planner_that_cannot_be_built_is_one_line(spec, options, words) -> None:
+    with pytest.raises(PlannerError) as caught:
+        make_planner(spec, options)
+    message = str(caught.value)
+    assert words in message and "\n" not in message
+
+
+def test_the_planner_choice_enters_the_scenario_hash_only_when_it_is_not_the_default() -> None:
+    paper = load_scenario("paper-simulation")
+    default = paper.model_copy(update={"pathfinding": paper.pathfinding.model_copy(
+        update={"planner": "prm_star", "planner_options": {}})})
+    other = paper.model_copy(update={"pathfinding": paper.pathfinding.model_copy(
+        update={"planner": "grid_astar"})})
+    assert scenario_sha256(default) == scenario_sha256(paper) != scenario_sha256(other)
+
+
+def _oemtwin(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, check=False)
+
+
+def test_a_scenario_with_a_planner_that_cannot_be_built_exits_2_before_running(tmp_path) -> None:
+    from importlib import resources
+
+    text = resources.files("scenarios").joinpath("smoke.toml").read_text()
+    scenario = tmp_path / "smoke-planner.toml"
+    scenario.write_text(text.replace("roadmap_milestones = 600", 'roadmap_milestones = 600\n'
+                                     'planner = "grid_astar"\nplanner_options = { cell_size = 3 }'))
+    out = tmp_path / "run"
+    result = _oemtwin("run", str(scenario), "--out", str(out), "--quiet")
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and "cell_size" in result.stderr
+    assert not out.exists()  # nothing half-written
+
+
+class _ReturnsGarbage:
+    def prepare(self, world, rng):
+        pass
+
+    def plan(self, start_um, goal_um, obstacles):
+        return np.array([1.0, 2.0, 3.0])
+
+
+def test_a_planner_that_breaks_the_interface_mid_run_is_named() -> None:
+    from twin.modules.pathfinding import checked_path
+
+    with pytest.raises(PlannerError, match=r"a path is a finite \(k >= 2, 2\) array"):
+        checked_path(_ReturnsGarbage().plan(None, None, None), np.zeros(2), np.ones(2))
+
+
+@pytest.mark.parametrize("name", ["grid_astar", "fmt_star", "rrt_star", "prioritized"])
+def test_paper_simulation_runs_end_to_end_with_each_built_in_planner(tmp_path, name) -> None:
+    out = tmp_path / name
+    result = _oemtwin("run", "paper-simulation", "--planner", name, "--time-limit-s", "8",
+                      "--out", str(out), "--quiet")
+    assert result.returncode == 0, result.stderr
+    record = json.loads((out / "result.json").read_text())
+    assert record["pathfinding"]["planner"] == name
+    assert record["pathfinding"]["queries"] > 0
+    assert record["metrics"]["pathfinding_success_rate"] > 80.0
