@@ -431,18 +431,10 @@ class SimulatedRig:
 
     def _build(self, scenario: Scenario, seed: int, clock_s: Callable[[], float]) -> None:
         self.scenario = scenario
-        m = scenario.map
         oem = scenario.oems
         self.parameters = rig = RigParameters.draw(scenario, seed)
         keep_out = area_keep_outs(scenario, oem.clearance_radius_um * 2, rig.camera_rotation_rad)
-        self.device = generate_device_map(
-            width_um=m.width_mm * 1000, height_um=m.height_mm * 1000,
-            resolution_um=m.resolution_um, edge_width_um=m.edge_width_um,
-            bars=m.static_bars, blobs=m.static_blobs, bar_width_um=m.bar_width_um,
-            bar_length_um=m.bar_length_um, blob_diameter_um=m.blob_diameter_um,
-            keep_out=keep_out, rng=stream(seed, STREAM_DEVICE_MAP),
-        )
-        device = self.device
+        self.device = device = _device_map(scenario, seed, keep_out)
         placement = stream(seed, STREAM_OEM_PLACEMENT)
         oem_xy = _place_oems(device, oem.count, oem.clearance_radius_um, keep_out, placement)
         theta = placement.uniform(-np.pi, np.pi, oem.count)
@@ -706,3 +698,23 @@ class SimulatedRig:
             "oem_xy_um": [[round(float(a), 3), round(float(b), 3)] for a, b in xy],
             "oem_in_camera": [bool(v) for v in o.camera.sees(xy, o.axis_um())],
         }
+
+
+def _device_map(scenario: Scenario, seed: int, keep_out: list[KeepOut]) -> DeviceMap:
+    m = scenario.map
+    return generate_device_map(
+        width_um=m.width_mm * 1000, height_um=m.height_mm * 1000,
+        resolution_um=m.resolution_um, edge_width_um=m.edge_width_um,
+        bars=m.static_bars, blobs=m.static_blobs, bar_width_um=m.bar_width_um,
+        bar_length_um=m.bar_length_um, blob_diameter_um=m.blob_diameter_um,
+        keep_out=keep_out, rng=stream(seed, STREAM_DEVICE_MAP),
+    )
+
+
+def device_map_of(scenario: Scenario, seed: int) -> DeviceMap:
+    """The static structures of the simulated device that ``seed`` draws for ``scenario``
+    (the map that a run of that seed plans on with ground-truth perception)."""
+    rig = RigParameters.draw(scenario, seed)
+    keep_out = area_keep_outs(scenario, scenario.oems.clearance_radius_um * 2,
+                              rig.camera_rotation_rad)
+    return _device_map(scenario, seed, keep_out)

@@ -141,3 +141,87 @@ def test_paper_simulation_runs_end_to_end_with_each_built_in_planner(tmp_path, n
     assert record["pathfinding"]["planner"] == name
     assert record["pathfinding"]["queries"] > 0
     assert record["metrics"]["pathfinding_success_rate"] > 80.0
+
+
+def _write_benchmark(folder) -> tuple:
+    """A MovingAI-format map (a wall with a door) and its scenario, written by the project."""
+    from twin.planning.grid_paths import GridGraph
+    from twin.testing.movingai import Query, write_map, write_scen
+
+    free = np.ones((12, 16), bool)
+    free[:, 7] = False
+    free[9, 7] = True
+    write_map(folder / "door.map", free)
+    graph = GridGraph(free)
+    pairs = [((1, 1), (2, 14)), ((10, 2), (0, 15)), ((5, 5), (6, 9)), ((0, 0), (11, 15))]
+    queries = [Query(0, "door.map", 16, 12, (s[1], s[0]), (g[1], g[0]),
+                     graph.shortest(s, g).length) for s, g in pairs]
+    write_scen(folder / "door.map.scen", queries)
+    return folder / "door.map.scen", queries
+
+
+def test_planners_bench_writes_an_ompl_log_a_planner_arena_database_and_a_summary(tmp_path) -> None:
+    import sqlite3
+
+    from ompl.tools import readBenchmarkLog
+
+    scen, _queries = _write_benchmark(tmp_path)
+    out = tmp_path / "bench"
+    result = _oemtwin("planners", "bench", "--planner", "grid_astar", "--planner",
+                      "exact=grid_astar", "--options", 'exact={"cell_um": 100.0, "shortcut": false}',
+                      "--planner", "prm_star", "--options", 'prm_star={"milestones": 500}',
+                      "--scen", str(scen), "--scenario", "smoke", "--queries", "5",
+                      "--repeats", "2", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert (out / "summary.md").read_text() == result.stdout
+    with sqlite3.connect(out / "benchmark.db") as db:
+        tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        assert {"experiments", "plannerConfigs", "enums", "runs", "progress"} <= tables
+        experiments = [col[1] for col in db.execute("PRAGMA table_info(experiments)")]
+        assert experiments[:12] == ["id", "name", "totaltime", "timelimit", "memorylimit",
+                                    "runcount", "version", "hostname", "cpuinfo", "date", "seed",
+                                    "setup"]
+        runs = [col[1] for col in db.execute("PRAGMA table_info(runs)")]
+        assert runs[3:] == ["solved", "time", "status", "path_length", "optimal_length",
+                            "length_ratio", "query", "repetition", "prepare_time"]
+        counts = dict(db.execute("SELECT plannerConfigs.name, COUNT(*) FROM runs JOIN "
+                                 "plannerConfigs ON runs.plannerid = plannerConfigs.id "
+                                 "GROUP BY plannerConfigs.name"))
+        assert counts == {"grid_astar": 2 * (4 + 5), "exact": 2 * (4 + 5), "prm_star": 2 * (4 + 5)}
+        # the raw grid path is the .scen optimum, to 1e-6 (in cells of 100 um)
+        exact = db.execute("SELECT path_length, optimal_length FROM runs JOIN plannerConfigs ON "
+                           "runs.plannerid = plannerConfigs.id JOIN experiments ON "
+                           "runs.experimentid = experiments.id WHERE plannerConfigs.name = "
+                           "'exact' AND experiments.name = 'door.map'").fetchall()
+        assert len(exact) == 8 and all(abs(a - b) / 100.0 < 1e-6 for a, b in exact)
+    # OMPL's own reader parses the log again
+    readBenchmarkLog(str(tmp_path / "again.db"), [str(out / "door.map.log")], False)
+    assert "| door.map | exact | 8/8 (100.0 %)" in result.stdout
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["--planner", "nope", "--scenario", "smoke"], "planner 'nope'"),
+    (["--planner", "grid_astar"], "name at least one map"),
+    (["--planner", "grid_astar", "--scen", "missing.scen"], "missing.scen"),
+    (["--planner", "grid_astar", "--planner", "grid_astar", "--scenario", "smoke"],
+     "labels must differ"),
+    (["--planner", "grid_astar", "--options", "other={}", "--scenario", "smoke"],
+     "no planner labelled 'other'"),
+    (["--planner", "grid_astar", "--options", "grid_astar=[1]", "--scenario", "smoke"],
+     "not a JSON object"),
+])
+def test_planners_bench_refuses_bad_input_in_one_line(tmp_path, args, words) -> None:
+    result = _oemtwin("planners", "bench", *args, "--out", str(tmp_path / "out"))
+    assert result.returncode == 2 and words in result.stderr, result.stderr
+    assert result.stderr.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_planners_check_and_list_on_the_command_line() -> None:
+    listed = _oemtwin("planners", "list")
+    assert listed.returncode == 0 and all(name in listed.stdout for name in BUILT_IN)
+    good = _oemtwin("planners", "check", "grid_astar", "--examples", "20")
+    assert good.returncode == 0 and "every check passed" in good.stdout
+    bad = _oemtwin("planners", "check", "twin.testing.broken:IgnoresMovingObstacles",
+                   "--examples", "60")
+    assert bad.returncode == 1 and "counterexample: PlanningProblem(" in bad.stderr

@@ -1,14 +1,16 @@
 """The ``oemtwin`` command line.
 
     oemtwin run SCENARIO [--seed N] [--out DIR] [--realtime [--fifo]] [--time-limit-s T] [--perception P]
-                         [--calibration C] [--rig RIG]
+                         [--calibration C] [--rig RIG] [--planner P]
     oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR [--perception P] [--calibration C]
+                           [--planner P]
     oemtwin calibrate SCENARIO [--seed N] [--out calibration.json]
     oemtwin calibrate --rig RIG [--yes] [--out calibration.json]
     oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
     oemtwin dataset SCENARIO --frames N [--time T] [--first-seed S] --out DIR
     oemtwin detect IMAGE --scenario SCENARIO [--calibration FILE]
     oemtwin check-rig RIG [--stage-step-um S]
+    oemtwin planners list | check PLANNER | bench --planner P ... --out DIR  (twin/planners_command.py)
 
 SCENARIO is a TOML file or the name of a built-in scenario (``paper-simulation``,
 ``paper-on-device``, ``smoke``). Bad input exits with status 2 and one line on stderr;
@@ -100,6 +102,9 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument("rig", type=Path)
     check.add_argument("--stage-step-um", type=float, default=50.0,
                        help="how far the stage moves (and back) (default 50)")
+    from twin import planners_command
+
+    planners_command.add_parser(sub)
     detect = sub.add_parser("detect", help="find OEMs in a brightfield image; prints JSON")
     detect.add_argument("image", type=Path)
     detect.add_argument("--scenario", required=True,
@@ -130,6 +135,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "planners":
+        from twin import planners_command
+
+        return planners_command.run(args)
     if args.command == "detect":
         return _detect(args.image, args.scenario, args.calibration)
     if args.command == "check-rig":

@@ -245,9 +245,9 @@ def summary_markdown(instances: list[Instance], results: dict[str, dict[str, lis
 
 def run_benchmark(configs: list[PlannerConfig], instances: list[Instance], repeats: int,
                   out_dir: Path, progress: Callable[[str], None] = lambda line: None) -> str:
-    """Run everything; write ``benchmark.log`` (one experiment a map, concatenated as
-    separate files ``<map>.log``), ``benchmark.db`` and ``summary.md`` in ``out_dir``;
-    return the summary. A planner that cannot be built fails before any run."""
+    """Run everything; write one OMPL log a map (``<map>.log``, one experiment each),
+    ``benchmark.db`` and ``summary.md`` in ``out_dir``; return the summary. A planner that
+    cannot be built fails before any run."""
     for config in configs:
         make_planner(config.spec, config.options)
     out_dir = Path(out_dir)

@@ -26,6 +26,8 @@ from twin.planning.planner import (
 
 
 class PrioritizedPlanner:
+    """Prioritized planning with start delays over a single-OEM planner (``single``)."""
+
     def __init__(self, single: str = "prm_star", single_options: dict[str, Any] | None = None,
                  delay_step_s: float = 0.5, max_delay_s: float = 60.0) -> None:
         from twin.planning.registry import PlannerError, make_planner

@@ -54,7 +54,7 @@ class PlanningProblem:
 
     def __repr__(self) -> str:  # what a person needs to replay a counterexample
         rows = ["".join("." if f else "@" for f in row) for row in self.free_cells]
-        discs = [(tuple(np.round(xy, 2)), round(float(r), 2))
+        discs = [((round(float(xy[0]), 2), round(float(xy[1]), 2)), round(float(r), 2))
                  for xy, r in zip(self.obstacles.xy_um, self.obstacles.radius_um, strict=True)]
         return (f"PlanningProblem(cell_um={self.cell_um}, radius_um={self.radius_um:.3f}, "
                 f"start_um={self.start_um.tolist()}, goal_um={self.goal_um.tolist()}, "
