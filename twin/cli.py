@@ -64,7 +64,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="a rig file: the devices to drive (default: the twin in process)")
     run.add_argument("--planner", default=None, metavar="P",
                      help="override the scenario's path planner: a built-in name or "
-                          "package.module:Class (its options stay the scenario's)")
+                          "package.module:Class")
+    run.add_argument("--planner-options", default=None, metavar="JSON",
+                     help="override the planner's options (a JSON object)")
     sweep = sub.add_parser("sweep", help="run seeds 0..N-1 in parallel and print Table I")
     sweep.add_argument("scenario")
     sweep.add_argument("--repeats", type=int, required=True)
@@ -76,6 +78,8 @@ def _parser() -> argparse.ArgumentParser:
                        help="override the scenario's calibration: nominal, measure or truth (per seed)")
     sweep.add_argument("--planner", default=None, metavar="P",
                        help="override the scenario's path planner")
+    sweep.add_argument("--planner-options", default=None, metavar="JSON",
+                       help="override the planner's options (a JSON object)")
     calibrate = sub.add_parser("calibrate", help="calibrate the simulated rig's camera, stage and "
                                "projector (III-C); writes calibration.json and rig_truth.json beside it")
     calibrate.add_argument("scenario", nargs="?", default=None,
@@ -154,9 +158,8 @@ def _main(argv: list[str] | None) -> int:
         scenario = scenario.model_copy(update={"perception": args.perception})
     if getattr(args, "calibration", None) is not None:
         scenario = _with_calibration(scenario, args.calibration)
-    if getattr(args, "planner", None) is not None:
-        scenario = scenario.model_copy(update={"pathfinding": scenario.pathfinding.model_copy(
-            update={"planner": args.planner})})
+    scenario = _with_planner(scenario, getattr(args, "planner", None),
+                             getattr(args, "planner_options", None))
     calibration_path = scenario.calibration_path()
     if calibration_path is not None and args.command in ("run", "sweep"):
         from twin.calibration.file import read_calibration
@@ -252,6 +255,24 @@ def _main(argv: list[str] | None) -> int:
         print(table, end="")
         return 0
     return EXIT_BAD_INPUT
+
+
+def _with_planner(scenario: Scenario, planner: str | None, options_json: str | None) -> Scenario:
+    """The scenario with --planner / --planner-options applied (validated by the schema)."""
+    update: dict[str, object] = {}
+    if planner is not None:
+        update["planner"] = planner
+    if options_json is not None:
+        try:
+            options = json.loads(options_json)
+        except ValueError as exc:
+            raise ScenarioError(f"--planner-options: not JSON ({exc})") from None
+        if not isinstance(options, dict):
+            raise ScenarioError("--planner-options: not a JSON object")
+        update["planner_options"] = options
+    if not update:
+        return scenario
+    return scenario.model_copy(update={"pathfinding": scenario.pathfinding.model_copy(update=update)})
 
 
 def realtime_summary(timing: dict) -> str:

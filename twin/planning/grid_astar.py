@@ -187,6 +187,11 @@ class GridAStarPlanner:
         self.free_cells = self.free.clearance_um[np.ix_(pixel_row, pixel_col)] >= threshold_um
         self.step_ok = _cell_steps(self.free_cells, self.free.clearance_um, self.free.resolution_um,
                                    self.cell_um, self.free.radius_um, _STEPS)
+        # Compile (or load) the query kernels now, not in the first query.
+        none, blocked = np.zeros(0, np.int64), np.zeros((self.rows, self.cols), bool)
+        _astar(self.step_ok, blocked, self.cell_um, _STEPS, none, np.zeros(0), none, np.zeros(0),
+               0.0, 0.0)
+        _discs_block(self.rows, self.cols, self.cell_um, np.zeros((0, 2)), np.zeros(0))
 
     def cell_of(self, xy_um: np.ndarray) -> tuple[int, int]:
         return int(math.floor(xy_um[1] / self.cell_um)), int(math.floor(xy_um[0] / self.cell_um))

@@ -22,8 +22,9 @@ from numba import njit
 from scipy.spatial import cKDTree
 
 from twin.planning.free_space import FreeSpace
+from twin.planning.grid_astar import GridAStarPlanner
 from twin.planning.ompl_space import OmplSpace
-from twin.planning.planner import Discs, PlanningWorld
+from twin.planning.planner import Discs, PlanningWorld, path_length_um
 
 
 @njit(cache=True, nogil=True)
@@ -140,10 +141,29 @@ def _astar(xy, indptr, indices, weights, edge_ids, edge_ok, start_nodes, start_c
     return out
 
 
+def medial_pixels(clearance_um: np.ndarray, threshold_um: float) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of free pixels on the medial axis: the clearance is a ridge there (no
+    lower than both neighbours along some direction, higher than one), at least
+    ``threshold_um``. In a corridor they are its centre line, however narrow."""
+    c = np.pad(clearance_um, 1, constant_values=0.0)
+    here = c[1:-1, 1:-1]
+    ridge = np.zeros(here.shape, bool)
+    rows, cols = here.shape
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        before = c[1 - dr:1 - dr + rows, 1 - dc:1 - dc + cols]
+        after = c[1 + dr:1 + dr + rows, 1 + dc:1 + dc + cols]
+        ridge |= (here >= before) & (here >= after) & ((here > before) | (here > after))
+    rows_out, cols_out = np.nonzero(ridge & (here >= threshold_um))
+    return np.asarray(rows_out), np.asarray(cols_out)
+
+
 def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius_um: float,
-                          milestones: int, rng: np.random.Generator
+                          milestones: int, rng: np.random.Generator, medial_fraction: float = 0.0
                           ) -> tuple[np.ndarray, np.ndarray]:
-    """Milestones (V, 2) um and undirected edges (E, 2) of an OMPL PRM* roadmap over S_f."""
+    """Milestones (V, 2) um and undirected edges (E, 2) of an OMPL PRM* roadmap over S_f.
+
+    ``medial_fraction``: the share of samples drawn on the medial axis of S_f instead of
+    uniformly (0: the paper's uniform PRM*, its draws unchanged)."""
     from ompl import base as ob
     from ompl import geometric as og
 
@@ -152,6 +172,9 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
         free_rows, free_cols = np.nonzero(clearance_um >= threshold)
         if len(free_rows) == 0:
             raise ValueError("the map has no free space for an OEM")
+        medial_rows, medial_cols = medial_pixels(clearance_um, threshold)
+        if len(medial_rows) == 0:
+            medial_fraction = 0.0
 
         class SeededSampler(ob.ValidStateSampler):
             """Uniform valid states drawn from the run's generator (not OMPL's global RNG)."""
@@ -161,10 +184,13 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
                 self.setName("seeded")
 
             def sample(self, state: Any) -> bool:
-                k = int(rng.integers(len(free_rows)))
+                rows, cols = free_rows, free_cols
+                if medial_fraction > 0.0 and rng.uniform() < medial_fraction:
+                    rows, cols = medial_rows, medial_cols
+                k = int(rng.integers(len(rows)))
                 jitter = rng.uniform(0.0, resolution_um, 2)
-                state_x = free_cols[k] * resolution_um + jitter[0]
-                state_y = free_rows[k] * resolution_um + jitter[1]
+                state_x = cols[k] * resolution_um + jitter[0]
+                state_y = rows[k] * resolution_um + jitter[1]
                 state[0] = state_x
                 state[1] = state_y
                 col, row = int(state_x / resolution_um), int(state_y / resolution_um)
@@ -201,22 +227,34 @@ class PRMStarPlanner:
     """The paper's planner (III-F1): a PRM* roadmap grown once a run, queried among discs.
 
     ``milestones``: roadmap size; ``connect_neighbours``: milestones that a start or a goal
-    is linked to (the nearest visible ones).
+    is linked to (the nearest visible ones); ``medial_fraction``: the share of milestones
+    sampled on the medial axis of the free space (0, the paper's: all uniform), which
+    puts milestones into passages too narrow for uniform samples to find; ``grid_repair``:
+    when the roadmap finds no path, or one longer than ``REPAIR_STRETCH`` times the
+    straight line, also ask grid A* on the same map and keep the shorter (so no path is
+    longer than that stretch over grid A*'s, and a query that the grid solves is solved).
     """
 
-    def __init__(self, milestones: int = 3000, connect_neighbours: int = 12) -> None:
-        if milestones < 2 or connect_neighbours < 1:
-            raise ValueError(f"prm_star: milestones >= 2 and connect_neighbours >= 1, got "
-                             f"{milestones} and {connect_neighbours}")
+    REPAIR_STRETCH = 1.1
+
+    def __init__(self, milestones: int = 3000, connect_neighbours: int = 12,
+                 medial_fraction: float = 0.0, grid_repair: bool = False) -> None:
+        if milestones < 2 or connect_neighbours < 1 or not 0.0 <= medial_fraction <= 1.0:
+            raise ValueError(f"prm_star: milestones >= 2, connect_neighbours >= 1 and "
+                             f"0 <= medial_fraction <= 1, got {milestones}, "
+                             f"{connect_neighbours} and {medial_fraction}")
         self.milestones = int(milestones)
         self.connect_neighbours = int(connect_neighbours)
+        self.medial_fraction = float(medial_fraction)
+        self.grid_repair = bool(grid_repair)
         self.last_failure: str | None = None  # "start", "goal" or "graph" after a failed plan
 
     def prepare(self, world: PlanningWorld, rng: np.random.Generator) -> None:
         self.free = FreeSpace(world)
         self.radius_um = self.free.radius_um
         self.node_xy, self.edges = grow_prm_star_roadmap(
-            self.free.clearance_um, self.free.resolution_um, self.radius_um, self.milestones, rng)
+            self.free.clearance_um, self.free.resolution_um, self.radius_um, self.milestones, rng,
+            self.medial_fraction)
         self._tree = cKDTree(self.node_xy)
         a, b = self.node_xy[self.edges[:, 0]], self.node_xy[self.edges[:, 1]]
         self._edge_a, self._edge_b = a, b
@@ -238,6 +276,10 @@ class PRMStarPlanner:
         self._indices = dst[order].astype(np.int64)
         self._edge_ids = ids[order].astype(np.int64)
         self._weights = self._edge_length[self._edge_ids]
+        self._grid: GridAStarPlanner | None = None
+        if self.grid_repair:
+            self._grid = GridAStarPlanner()
+            self._grid.prepare(world, rng)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -247,6 +289,9 @@ class PRMStarPlanner:
         self.blocked_edge_ids(disc)
         if len(self.node_xy) > 1:
             self.free.segment_clear(self.node_xy[0], self.node_xy[1], disc)
+        one, cost = np.zeros(1, np.int64), np.zeros(1)
+        _astar(self.node_xy, self._indptr, self._indices, self._weights, self._edge_ids,
+               np.ones(len(self.edges), bool), one, cost, one, cost, self.node_xy[0])
 
     # ---- blocking by discs ----
     def blocked_edge_ids(self, discs: Discs) -> np.ndarray:
@@ -282,6 +327,24 @@ class PRMStarPlanner:
 
     def plan(self, start_um: np.ndarray, goal_um: np.ndarray, obstacles: Discs) -> np.ndarray | None:
         """A collision-free polyline (k, 2) um from start to goal, or None if none was found."""
+        path = self._plan_on_roadmap(start_um, goal_um, obstacles)
+        if self._grid is None:
+            return path
+        straight = float(np.hypot(*(np.asarray(goal_um, float) - np.asarray(start_um, float))))
+        if path is not None and path_length_um(path) <= self.REPAIR_STRETCH * straight:
+            return path
+        repaired = self._grid.plan(start_um, goal_um, obstacles)
+        if repaired is None:
+            if path is None:
+                self.last_failure = self._grid.last_failure
+            return path
+        if path is None or path_length_um(repaired) < path_length_um(path):
+            self.last_failure = None
+            return repaired
+        return path
+
+    def _plan_on_roadmap(self, start_um: np.ndarray, goal_um: np.ndarray, obstacles: Discs
+                         ) -> np.ndarray | None:
         start = np.asarray(start_um, float)
         goal = np.asarray(goal_um, float)
         self.last_failure = None
