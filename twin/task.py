@@ -130,7 +130,7 @@ def classify_stall(task: OemTask, now_s: float, unstable_travel_um: float) -> st
 
 
 # Target states of :class:`Harvest`.
-TARGET_FREE, TARGET_ASSIGNED, TARGET_COLLECTED, TARGET_RELEASED = 0, 1, 2, 3
+TARGET_FREE, TARGET_ASSIGNED, TARGET_COLLECTED, TARGET_RELEASED, TARGET_REMOVED = 0, 1, 2, 3, 4
 
 
 class Harvest:
@@ -203,6 +203,20 @@ class Harvest:
             self.send_to_dropoff(oem, xy_um, now_s)
         else:
             self.send_to_parking(oem, xy_um, now_s)
+
+    def remove_target(self, target: int, oem_xy_um: np.ndarray, now_s: float) -> None:
+        """A target that is gone before it was collected (a cell that swam away, one that an
+        operator takes out): nobody collects it; an OEM on its way to it goes on as after a
+        pick-up (the next free target, the drop-off or parking). A collected or released
+        target stays as it is."""
+        if self.target_state[target] not in (TARGET_FREE, TARGET_ASSIGNED):
+            return
+        self.target_state[target] = TARGET_REMOVED
+        self.events.add(now_s, "target_removed", target=target)
+        for oem, task in enumerate(self.tasks):
+            if task.active and task.phase is Phase.TO_TARGET and task.target == target:
+                task.target = -1
+                self.next_after_cargo_change(oem, oem_xy_um[oem], now_s)
 
     def pick_up(self, oem: int, now_s: float) -> None:
         task = self.tasks[oem]

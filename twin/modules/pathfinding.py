@@ -45,11 +45,12 @@ class PathfindingModule:
 
     def compute(self, snapshot: PathfindingSnapshot) -> Update:
         planner = self.state.planner
+        reasons: dict[int, str] = {}  # why each failed query failed, read right after it
         if isinstance(planner, MultiOEMPlanner):
-            plans = self._plan_together(planner, snapshot)
+            plans = self._plan_together(planner, snapshot, reasons)
         else:
-            plans = self._plan_each(planner, snapshot)
-        failures = {i: f"{getattr(planner, 'last_failure', None) or 'none'}:{snapshot.goals[i][1]}"
+            plans = self._plan_each(planner, snapshot, reasons)
+        failures = {i: f"{reasons.get(i, 'none')}:{snapshot.goals[i][1]}"
                     for i, path in plans.items() if path is None}
 
         def apply() -> None:
@@ -73,8 +74,8 @@ class PathfindingModule:
         xy = snapshot.oem_xy[oems].reshape(-1, 2)
         return snapshot.moving.plus(Discs(xy, np.full(len(xy), radius)))
 
-    def _plan_each(self, planner: SingleOEMPlanner, snapshot: PathfindingSnapshot
-                   ) -> dict[int, np.ndarray | None]:
+    def _plan_each(self, planner: SingleOEMPlanner, snapshot: PathfindingSnapshot,
+                   reasons: dict[int, str]) -> dict[int, np.ndarray | None]:
         """Each active OEM among the moving obstacles and the other OEMs."""
         n_oems = len(snapshot.oem_xy)
         plans: dict[int, np.ndarray | None] = {}
@@ -82,10 +83,12 @@ class PathfindingModule:
             discs = self._others(snapshot, [k for k in range(n_oems) if k != i])
             plans[i] = checked_path(planner.plan(snapshot.oem_xy[i], destination, discs),
                                     snapshot.oem_xy[i], destination)
+            if plans[i] is None:
+                reasons[i] = getattr(planner, "last_failure", None) or "none"
         return plans
 
-    def _plan_together(self, planner: MultiOEMPlanner, snapshot: PathfindingSnapshot
-                       ) -> dict[int, np.ndarray | None]:
+    def _plan_together(self, planner: MultiOEMPlanner, snapshot: PathfindingSnapshot,
+                       reasons: dict[int, str]) -> dict[int, np.ndarray | None]:
         """The active OEMs at once, among the moving obstacles and the inactive OEMs. An OEM
         that its timed path makes wait holds still (an empty path) until a later replan."""
         active = sorted(snapshot.goals)
@@ -101,6 +104,7 @@ class PathfindingModule:
             path = timed[k]
             if path is None:
                 plans[i] = None
+                reasons[i] = getattr(planner, "last_failure", None) or "none"
             elif path.times_s[0] > 0.0:
                 plans[i] = np.zeros((0, 2))
             else:
