@@ -116,3 +116,11 @@ def test_the_pytest_plugin_runs_the_kit_s_suite_against_a_named_planner(tmp_path
     assert "counterexample: PlanningProblem(" in bad.stdout and "not at the goal" in bad.stdout
     unknown = _pytest("--oemtwin-planner=no_such_planner", cwd=tmp_path)
     assert unknown.returncode == 4 and "planner 'no_such_planner'" in unknown.stderr
+
+
+def test_the_example_planner_in_examples_passes_the_kit(monkeypatch) -> None:
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).parents[1] / "examples" / "planners"))
+    report = check_planner("via_point:ViaPoint", examples=CI_EXAMPLES)
+    assert report.examples >= CI_EXAMPLES and 0 < report.success_rate < 1.0, str(report)
