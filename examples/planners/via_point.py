@@ -37,8 +37,8 @@ class ViaPoint:
 
     def plan(self, start_um: np.ndarray, goal_um: np.ndarray, obstacles: Discs) -> np.ndarray | None:
         start, goal = np.asarray(start_um, float), np.asarray(goal_um, float)
-        if not (self.free.on_map(start) and self.free.on_map(goal)):
-            self.last_failure = "start" if not self.free.on_map(start) else "goal"
+        self.last_failure = self.free.end_off_the_map(start, goal)
+        if self.last_failure is not None:
             return None
         # The first leg may leave a wall or a disc that the start is already close to.
         first_radius = self.free.start_radius(start)

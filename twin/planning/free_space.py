@@ -70,6 +70,12 @@ class FreeSpace:
     def on_map(self, xy_um: np.ndarray) -> bool:
         return self.world.clearance_at(xy_um) > -math.inf
 
+    def end_off_the_map(self, start_um: np.ndarray, goal_um: np.ndarray) -> str | None:
+        """"start" or "goal" for the first end off the map (a planner's failure), else None."""
+        if not self.on_map(start_um):
+            return "start"
+        return None if self.on_map(goal_um) else "goal"
+
     def start_radius(self, start_um: np.ndarray) -> float:
         """The clearance a path from ``start_um`` must keep: the radius, or less for an OEM
         already pushed closer to a wall (two pixels of slack: it may leave, not approach)."""

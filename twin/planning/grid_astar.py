@@ -25,6 +25,7 @@ from numba import njit
 
 from twin.planning.free_space import FreeSpace, segments_clear_of_map
 from twin.planning.planner import Discs, PlanningWorld
+from twin.planning.search import parent_chain
 
 # (d_row, d_col) of the 8 steps; index k and 7 - k are opposite.
 _STEPS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], np.int64)
@@ -130,17 +131,7 @@ def _astar(step_ok, blocked, cell_um, steps, start_cells, start_costs, goal_cell
                 parent[v] = u
                 h = math.hypot((nc + 0.5) * cell_um - goal_x, (nr + 0.5) * cell_um - goal_y)
                 heapq.heappush(heap, (cost + h, np.int64(v)))
-    if parent[goal] == -2:
-        return np.empty(0, np.int64)
-    chain = []
-    u = parent[goal]
-    while u >= 0:
-        chain.append(u)
-        u = parent[u]
-    out = np.empty(len(chain), np.int64)
-    for k in range(len(chain)):
-        out[k] = chain[len(chain) - 1 - k]
-    return out
+    return parent_chain(parent, goal)
 
 
 def _drop_collinear(path: np.ndarray) -> np.ndarray:
@@ -233,12 +224,8 @@ class GridAStarPlanner:
 
     def plan(self, start_um: np.ndarray, goal_um: np.ndarray, obstacles: Discs) -> np.ndarray | None:
         start, goal = np.asarray(start_um, float), np.asarray(goal_um, float)
-        self.last_failure = None
-        if not self.free.on_map(start):
-            self.last_failure = "start"
-            return None
-        if not self.free.on_map(goal):
-            self.last_failure = "goal"
+        self.last_failure = self.free.end_off_the_map(start, goal)
+        if self.last_failure is not None:
             return None
         blocked = self._blocked(obstacles)
         # The start may lie in reach of a disc (it may leave it): its cells are blocked only

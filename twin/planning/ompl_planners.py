@@ -69,12 +69,8 @@ class _OmplQueryPlanner:
 
     def plan(self, start_um: np.ndarray, goal_um: np.ndarray, obstacles: Discs) -> np.ndarray | None:
         start, goal = np.asarray(start_um, float), np.asarray(goal_um, float)
-        self.last_failure = None
-        if not self.free.on_map(start):
-            self.last_failure = "start"
-            return None
-        if not self.free.on_map(goal):
-            self.last_failure = "goal"
+        self.last_failure = self.free.end_off_the_map(start, goal)
+        if self.last_failure is not None:
             return None
         if self.free.segment_clear(start, goal, obstacles, self.free.start_radius(start)):
             return np.stack([start, goal])

@@ -25,6 +25,7 @@ from twin.planning.free_space import FreeSpace
 from twin.planning.grid_astar import GridAStarPlanner
 from twin.planning.ompl_space import OmplSpace
 from twin.planning.planner import Discs, PlanningWorld, path_length_um
+from twin.planning.search import parent_chain
 
 
 @njit(cache=True, nogil=True)
@@ -128,17 +129,7 @@ def _astar(xy, indptr, indices, weights, edge_ids, edge_ok, start_nodes, start_c
                 parent[v] = u
                 h = math.hypot(xy[v, 0] - goal_xy[0], xy[v, 1] - goal_xy[1])
                 heapq.heappush(heap, (cost + h, np.int64(v)))
-    if parent[goal] == -2:
-        return np.empty(0, np.int64)
-    nodes = []
-    u = parent[goal]
-    while u >= 0:
-        nodes.append(u)
-        u = parent[u]
-    out = np.empty(len(nodes), np.int64)
-    for k in range(len(nodes)):
-        out[k] = nodes[len(nodes) - 1 - k]
-    return out
+    return parent_chain(parent, goal)
 
 
 def medial_pixels(clearance_um: np.ndarray, threshold_um: float) -> tuple[np.ndarray, np.ndarray]:
@@ -347,12 +338,8 @@ class PRMStarPlanner:
                          ) -> np.ndarray | None:
         start = np.asarray(start_um, float)
         goal = np.asarray(goal_um, float)
-        self.last_failure = None
-        if not self.free.on_map(start):
-            self.last_failure = "start"
-            return None
-        if not self.free.on_map(goal):
-            self.last_failure = "goal"
+        self.last_failure = self.free.end_off_the_map(start, goal)
+        if self.last_failure is not None:
             return None
         if self.free.segment_clear(start, goal, obstacles, self.free.start_radius(start)):
             return np.stack([start, goal])
