@@ -101,9 +101,10 @@ def loop_machine(scenario: str | Scenario = "smoke", planner: str | None = None,
             return [i for i, task in enumerate(self.state.harvest.tasks) if task.active]
 
         # ---- rules: what happens on a rig ----
-        @precondition(lambda self: not self.finished)
         @rule(seconds=st.sampled_from([0.5, 2.0, 5.0]))
         def run_on(self, seconds: float) -> None:
+            if self.finished:  # every OEM has an outcome: time goes on, the loop is done
+                return
             self.scheduler.run(seconds)
             self.finished = self.scheduler.finished.triggered
 
