@@ -1,6 +1,6 @@
 """The stateful loop test (twin/testing/loop_machine.py) with a longer profile than CI's.
 
-    python bench/loop_stateful.py [--examples 60] [--steps 20] [--scenario smoke]
+    python bench/loop_stateful.py [--examples 200] [--steps 30] [--scenario smoke]
                                   [--planner NAME]
 
 Prints the wall time; a broken promise raises with hypothesis's shrunk program.
@@ -20,8 +20,8 @@ from twin.testing.loop_machine import loop_machine
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--examples", type=int, default=60)
-    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--examples", type=int, default=200)
+    parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--scenario", default="smoke")
     parser.add_argument("--planner", default=None)
     args = parser.parse_args()
