@@ -1,7 +1,7 @@
 """The stateful loop test (twin/testing/loop_machine.py) with a longer profile than CI's.
 
     python bench/loop_stateful.py [--examples 200] [--steps 30] [--scenario smoke]
-                                  [--planner NAME]
+                                  [--planner NAME] [--drawn]
 
 Prints the wall time; a broken promise raises with hypothesis's shrunk program.
 """
@@ -24,12 +24,16 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--scenario", default="smoke")
     parser.add_argument("--planner", default=None)
+    parser.add_argument("--drawn", action="store_true",
+                        help="draw small scenarios and seeds instead of --scenario")
     args = parser.parse_args()
     started = time.perf_counter()
-    run_state_machine_as_test(loop_machine(args.scenario, args.planner), settings=settings(
+    scenario, seed = (None, None) if args.drawn else (args.scenario, 0)
+    run_state_machine_as_test(loop_machine(scenario, args.planner, seed), settings=settings(
         max_examples=args.examples, stateful_step_count=args.steps, deadline=None,
         database=None, suppress_health_check=list(HealthCheck)))
-    print(f"{args.examples} programs of up to {args.steps} steps on {args.scenario} "
+    where = "drawn small scenarios" if args.drawn else args.scenario
+    print(f"{args.examples} programs of up to {args.steps} steps on {where} "
           f"({args.planner or 'its planner'}): every promise kept "
           f"[{time.perf_counter() - started:.0f} s]")
     return 0

@@ -11,6 +11,12 @@ TestLoopWithThePapersPlanner.settings = settings(
     max_examples=4, stateful_step_count=6, deadline=None, database=None,
     suppress_health_check=list(HealthCheck))
 
+# Drawn small scenarios (1-3 OEMs and targets, 0-12 moving obstacles, a drawn seed).
+TestLoopOnDrawnScenarios = loop_machine(None, seed=None).TestCase
+TestLoopOnDrawnScenarios.settings = settings(
+    max_examples=4, stateful_step_count=5, deadline=None, database=None,
+    suppress_health_check=list(HealthCheck))
+
 
 RULES = ("run_on", "obstacle_lands_on_a_path", "a_target_is_removed", "an_oem_fails",
          "the_stage_is_commanded", "planner_queries_time_out")
@@ -25,8 +31,8 @@ def test_a_loop_that_moves_the_stage_under_the_field_is_caught_in_a_short_replay
     class FieldStaysOn(machine):  # type: ignore[misc, valid-type]
         """The loop with a broken interlock: a stage move does not switch the field off."""
 
-        def __init__(self) -> None:
-            super().__init__()
+        def _spy_on_devices(self) -> None:
+            super()._spy_on_devices()
             interlock = self.controller.interlock
             switch_off = interlock.switch_off
             interlock.switch_off = lambda reason: None if reason == "stage move" else switch_off(reason)
@@ -39,4 +45,6 @@ def test_a_loop_that_moves_the_stage_under_the_field_is_caught_in_a_short_replay
     assert any("with the field on" in str(error) for error in errors)
     program = "\n".join(note for error in errors for note in getattr(error, "__notes__", []))
     steps = [line for line in program.splitlines() if any(f"state.{r}(" in line for r in RULES)]
-    assert 1 <= len(steps) <= 2, program  # shrunk to a step or two that a person can replay
+    # shrunk to the loop's own first stage move (in a step or in the final run-out), a
+    # program that a person can replay
+    assert "state.assemble_the_loop(" in program and len(steps) <= 2, program

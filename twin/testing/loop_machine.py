@@ -2,7 +2,7 @@
 happens on a rig between steps, and checks the loop's promises after every step.
 
     from twin.testing.loop_machine import loop_machine
-    TestLoop = loop_machine("smoke", planner="grid_astar").TestCase
+    TestLoop = loop_machine("smoke", planner="grid_astar").TestCase   # None: drawn scenarios
     TestLoop.settings = settings(max_examples=5, stateful_step_count=8, deadline=None)
 
 Rules (each a thing that happens on a real rig): the loop runs on for a while; a moving
@@ -22,12 +22,20 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from hypothesis import reject
 from hypothesis import strategies as st
-from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
+from hypothesis.stateful import (
+    RuleBasedStateMachine,
+    initialize,
+    invariant,
+    precondition,
+    rule,
+)
 
 from analysis.metrics import FAILURE_CAUSES
 from scenarios import Scenario, load_scenario
 from twin.planning.planner import Discs
+from twin.testing.strategies import small_scenarios
 
 _SPEED_SLACK = 1e-6  # um/s and um/s^2 of float rounding
 
@@ -53,22 +61,33 @@ class _TimingOut:
         return path
 
 
-def loop_machine(scenario: str | Scenario = "smoke", planner: str | None = None, seed: int = 0,
-                 time_limit_s: float = 120.0) -> type[RuleBasedStateMachine]:
-    """The state machine class for ``scenario`` (a name, a file or a Scenario) run with
+def loop_machine(scenario: str | Scenario | None = "smoke", planner: str | None = None,
+                 seed: int | None = 0, time_limit_s: float = 120.0
+                 ) -> type[RuleBasedStateMachine]:
+    """The state machine class for ``scenario`` (a name, a file, a Scenario, or None: one
+    drawn by :func:`small_scenarios` each program) and ``seed`` (None: drawn), run with
     ``planner`` (default: the scenario's), ground-truth perception, ``time_limit_s``."""
-    base = load_scenario(scenario) if isinstance(scenario, str) else scenario
-    config = base.pathfinding if planner is None else base.pathfinding.model_copy(
-        update={"planner": planner})
-    chosen = base.model_copy(update={"pathfinding": config, "perception": "truth",
-                                     "time_limit_s": time_limit_s})
+    fixed = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    scenarios = st.just(fixed) if fixed is not None else small_scenarios()
+    seeds = st.just(seed) if seed is not None else st.integers(0, 1000)
+
+    def prepared(base: Scenario) -> Scenario:
+        config = base.pathfinding if planner is None else base.pathfinding.model_copy(
+            update={"planner": planner})
+        return base.model_copy(update={"pathfinding": config, "perception": "truth",
+                                       "time_limit_s": time_limit_s})
 
     class LoopMachine(RuleBasedStateMachine):
-        def __init__(self) -> None:
-            super().__init__()
+        @initialize(drawn=scenarios, run_seed=seeds)
+        def assemble_the_loop(self, drawn: Scenario, run_seed: int) -> None:
+            from scenarios import ScenarioError
             from twin.run import assemble
 
-            self.scheduler, self.rig, self.controller, _, _ = assemble(chosen, seed)
+            try:
+                assembled = assemble(prepared(drawn), run_seed)
+            except ScenarioError:  # this seed's device cannot hold what the scenario asks
+                reject()
+            self.scheduler, self.rig, self.controller, _, _ = assembled
             self.state = self.controller.state
             self.broken: list[str] = []
             self._spy_on_devices()
@@ -178,6 +197,8 @@ def loop_machine(scenario: str | Scenario = "smoke", planner: str | None = None,
             assert len(harsh) == 0, f"mover {harsh[0]} at {acceleration[harsh[0]]:.3f} um/s^2"
 
         def teardown(self) -> None:
+            if not hasattr(self, "controller"):
+                return  # the program was rejected before the loop was assembled
             try:
                 if not self.finished:
                     self.scheduler.run(max(time_limit_s - self.scheduler.now_s(), 0.5))

@@ -11,7 +11,8 @@ start and a goal at cell centres in free space, optional moving obstacles (discs
 near the straight line between them, none covering either end) and the grid oracle's
 optimal length; ``blocked_end=True`` puts the goal (or the start) inside an obstacle
 instead, for the error paths. ``fleet_problems()`` draws several OEMs' starts and goals on
-one map. Examples shrink toward small, empty maps and few obstacles.
+one map; ``small_scenarios()`` draws valid small scenarios for whole-loop tests. Examples
+shrink toward small, empty maps and few obstacles.
 
 The radius of the OEM is at most a quarter cell, so that a corridor one cell wide is
 passable for a planner that keeps two map pixels of margin: what the oracle calls
@@ -28,6 +29,8 @@ import cv2
 import numpy as np
 from hypothesis import strategies as st
 
+from scenarios import Scenario, load_scenario
+from scenarios.loader import parse_scenario
 from twin.mapping import LabeledMap
 from twin.planning.grid_paths import GridGraph
 from twin.planning.planner import Discs, PlanningWorld
@@ -221,3 +224,17 @@ def fleet_problems(draw: st.DrawFn, max_oems: int = 4, cell_um: float = 100.0,
     world = PlanningWorld(clearance_of(free, pixels_per_cell, cell_um), cell_um / pixels_per_cell,
                           radius, max_speed_um_s=100.0)
     return FleetProblem(world, centres[:count], centres[count:], free)
+
+
+@st.composite
+def small_scenarios(draw: st.DrawFn, base: str = "smoke") -> Scenario:
+    """Valid small scenarios: ``base`` with 1-3 OEMs, 1-3 targets, 0-12 moving obstacles,
+    0-2 bars and 0-4 blobs (each validated by the scenario schema as a file would be)."""
+    data = load_scenario(base).model_dump(mode="json")
+    data["oems"]["count"] = draw(st.integers(1, 3))
+    data["targets"]["count"] = draw(st.integers(1, 3))
+    data["moving_obstacles"]["count"] = draw(st.integers(0, 12))
+    data["map"]["static_bars"] = draw(st.integers(0, 2))
+    data["map"]["static_blobs"] = draw(st.integers(0, 4))
+    data["name"] = f"{base}-drawn"
+    return parse_scenario(data, f"a drawn {base} scenario")
