@@ -22,7 +22,6 @@ from numba import njit
 from scipy.spatial import cKDTree
 
 from twin.planning.free_space import FreeSpace
-from twin.planning.grid_astar import GridAStarPlanner
 from twin.planning.ompl_space import OmplSpace
 from twin.planning.planner import Discs, PlanningWorld, path_length_um
 from twin.planning.search import parent_chain
@@ -132,6 +131,21 @@ def _astar(xy, indptr, indices, weights, edge_ids, edge_ok, start_nodes, start_c
     return parent_chain(parent, goal)
 
 
+def _rows(discs: Discs, first: int, end: int | None) -> Discs:
+    return Discs(discs.xy_um[first:end], discs.radius_um[first:end])
+
+
+def _common_rows(a: Discs, b: Discs) -> int:
+    """How many leading discs ``a`` and ``b`` share exactly."""
+    n = min(len(a), len(b))
+    same = np.all(a.xy_um[:n] == b.xy_um[:n], axis=1) & (a.radius_um[:n] == b.radius_um[:n])
+    return n if same.all() else int(np.argmin(same))
+
+
+def _starts_with(discs: Discs, head: Discs) -> bool:
+    return len(discs) >= len(head) and _common_rows(discs, head) == len(head)
+
+
 def medial_pixels(clearance_um: np.ndarray, threshold_um: float) -> tuple[np.ndarray, np.ndarray]:
     """(rows, cols) of free pixels on the medial axis: the clearance is a ridge there (no
     lower than both neighbours along some direction, higher than one), at least
@@ -163,7 +177,8 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
         free_rows, free_cols = np.nonzero(clearance_um >= threshold)
         if len(free_rows) == 0:
             raise ValueError("the map has no free space for an OEM")
-        medial_rows, medial_cols = medial_pixels(clearance_um, threshold)
+        medial_rows, medial_cols = (medial_pixels(clearance_um, threshold) if medial_fraction > 0
+                                    else (free_rows[:0], free_cols[:0]))
         if len(medial_rows) == 0:
             medial_fraction = 0.0
 
@@ -257,6 +272,8 @@ class PRMStarPlanner:
         self._cell_start, self._cell_edges = _grid_edges(a, b, self._cell_um, self._grid_cols,
                                                          self._grid_rows)
         self._stamp = np.zeros(len(self.edges), np.bool_)
+        self._head: tuple[Discs, np.ndarray] | None = None  # leading discs and their mask
+        self._previous: Discs | None = None
         # CSR adjacency of the undirected roadmap, each entry naming its edge.
         n = len(self.node_xy)
         src = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
@@ -267,8 +284,10 @@ class PRMStarPlanner:
         self._indices = dst[order].astype(np.int64)
         self._edge_ids = ids[order].astype(np.int64)
         self._weights = self._edge_length[self._edge_ids]
-        self._grid: GridAStarPlanner | None = None
-        if self.grid_repair:
+        self._grid: Any = None
+        if self.grid_repair:  # imported here: loading its kernels costs set-up otherwise
+            from twin.planning.grid_astar import GridAStarPlanner
+
             self._grid = GridAStarPlanner()
             self._grid.prepare(world, rng)
         self._warm_up()
@@ -299,6 +318,26 @@ class PRMStarPlanner:
         """Bool mask of roadmap edges that the discs (inflated by the OEM radius) block."""
         mask = np.zeros(len(self.edges), bool)
         mask[self.blocked_edge_ids(discs)] = True
+        return mask
+
+    def _blocked_among(self, discs: Discs) -> np.ndarray:
+        """:meth:`blocked_edges`, reusing the mask of the leading discs that this query
+        shares with earlier ones: the loop's queries of one tick all start with the same
+        moving obstacles, then differ in which OEMs they list (same mask, fewer checks)."""
+        head = self._head
+        if head is not None and _starts_with(discs, head[0]):
+            mask = head[1].copy()
+            mask[self.blocked_edge_ids(_rows(discs, len(head[0]), None))] = True
+        else:
+            shared = 0 if self._previous is None else _common_rows(discs, self._previous)
+            if shared > 0:
+                first = _rows(discs, 0, shared)
+                self._head = (first, self.blocked_edges(first))
+                mask = self._head[1].copy()
+                mask[self.blocked_edge_ids(_rows(discs, shared, None))] = True
+            else:
+                mask = self.blocked_edges(discs)
+        self._previous = discs
         return mask
 
     def _links(self, point: np.ndarray, discs: Discs, is_start: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -343,7 +382,7 @@ class PRMStarPlanner:
             return None
         if self.free.segment_clear(start, goal, obstacles, self.free.start_radius(start)):
             return np.stack([start, goal])
-        open_edges = ~self.blocked_edges(obstacles)
+        open_edges = ~self._blocked_among(obstacles)
         start_nodes, start_costs = self._links(start, obstacles, is_start=True)
         goal_nodes, goal_costs = self._links(goal, obstacles, is_start=False)
         if len(start_nodes) == 0:
