@@ -56,7 +56,7 @@ class Nondeterministic(PRMStarPlanner):
     """PRM* whose roadmap is drawn from fresh OS entropy instead of the run's generator."""
 
     def __init__(self) -> None:
-        super().__init__(milestones=300, connect_neighbours=8)
+        super().__init__(milestones=100, connect_neighbours=8)
 
     def prepare(self, world: PlanningWorld, rng: np.random.Generator) -> None:
         super().prepare(world, np.random.default_rng())
