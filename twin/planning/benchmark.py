@@ -20,7 +20,6 @@ import contextlib
 import io
 import math
 import platform
-import sqlite3
 import sys
 import time
 from collections.abc import Callable
@@ -267,11 +266,3 @@ def run_benchmark(configs: list[PlannerConfig], instances: list[Instance], repea
     (out_dir / "summary.md").write_text(summary)
     return summary
 
-
-def database_tables(database: Path) -> dict[str, list[str]]:
-    """Table name -> column names of a benchmark database."""
-    with contextlib.closing(sqlite3.connect(database)) as connection:
-        names = [row[0] for row in connection.execute(
-            "SELECT name FROM sqlite_master WHERE type='table' AND name NOT LIKE 'sqlite_%'")]
-        return {name: [col[1] for col in connection.execute(f"PRAGMA table_info({name})")]
-                for name in names}
