@@ -31,7 +31,7 @@ def _violations(problem: PlanningProblem, path: np.ndarray | None) -> list[str]:
 ])
 def test_a_built_in_planner_passes_every_check_of_the_kit(planner, options) -> None:
     report = check_planner(planner, options, examples=CI_EXAMPLES)
-    assert report.examples >= CI_EXAMPLES
+    assert report.examples >= 0.75 * CI_EXAMPLES  # distinct problems (hypothesis may repeat one)
     assert report.solvable > 0 and report.success_rate >= 0.8, str(report)
 
 
@@ -123,4 +123,4 @@ def test_the_example_planner_in_examples_passes_the_kit(monkeypatch) -> None:
 
     monkeypatch.syspath_prepend(str(Path(__file__).parents[1] / "examples" / "planners"))
     report = check_planner("via_point:ViaPoint", examples=CI_EXAMPLES)
-    assert report.examples >= CI_EXAMPLES and 0 < report.success_rate < 1.0, str(report)
+    assert report.examples >= 0.75 * CI_EXAMPLES and 0 < report.success_rate < 1.0, str(report)

@@ -26,6 +26,8 @@ only below ``min_success_rate``.
 
 from __future__ import annotations
 
+import hashlib
+import pickle
 import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -72,7 +74,7 @@ class CheckReport:
         lengths = (f"length / grid optimum median {np.median(ratios):.3f}, max {ratios.max():.3f}"
                    if len(ratios) else "no lengths measured")
         asked = "solvable" if self.kind == "single" else "OEMs asked"
-        return (f"{self.planner} ({self.kind}-OEM): every check passed on {self.examples} "
+        return (f"{self.planner} ({self.kind}-OEM): every check passed on {self.examples} distinct "
                 f"examples; solved {self.solved} of {self.solvable} {asked} "
                 f"({100 * self.success_rate:.1f} %); {lengths}")
 
@@ -99,16 +101,28 @@ def _prepared(factory: Callable[[], Any], world: PlanningWorld, seed: int) -> An
 
 def _run(check: str, strategy: st.SearchStrategy[Any], broken: Callable[[Any], list[str]],
          examples: int, seed: int) -> None:
-    """Search for an example that ``broken`` finds faults in; raise with it, shrunk."""
+    """Search for an example that ``broken`` finds faults in; raise with it, shrunk.
+
+    Each example is judged once: hypothesis replays examples while it shrinks, and a
+    planner that is not deterministic would otherwise answer a replay differently (and
+    hypothesis would give up on the search as flaky instead of shrinking)."""
     __tracebackhide__ = True  # pytest shows the counterexample, not the kit's frames
+    judged: dict[bytes, list[str]] = {}
+
+    def judge(example: Any) -> list[str]:
+        key = hashlib.sha256(pickle.dumps(example)).digest()
+        if key not in judged:
+            judged[key] = broken(example)
+        return judged[key]
+
     try:
-        counterexample = find(strategy, lambda example: bool(broken(example)),
+        counterexample = find(strategy, lambda example: bool(judge(example)),
                               settings=settings(max_examples=examples, database=None, deadline=None,
                                                 suppress_health_check=list(HealthCheck)),
                               random=random.Random(seed))
     except NoSuchExample:
         return
-    raise PlannerCheckFailed(check, counterexample, broken(counterexample))
+    raise PlannerCheckFailed(check, counterexample, judge(counterexample))
 
 
 SINGLE_CHECKS = ("paths", "blocked ends", "determinism")
