@@ -196,6 +196,8 @@ class GridAStarPlanner:
         cell's centre, else the centres of its neighbours."""
         row, col = self.cell_of(point)
         candidates = [(row, col)] + [(row + dr, col + dc) for dr, dc in _STEPS]
+        if is_start:  # the start may leave a wall or a disc it is already close to
+            leaving, radius = self.free.discs_apart_from(point, discs), self.free.start_radius(point)
         cells, costs = [], []
         for r, c in candidates:
             if not (0 <= r < self.rows and 0 <= c < self.cols) or not self.free_cells[r, c]:
@@ -204,8 +206,7 @@ class GridAStarPlanner:
                 continue
             centre = self.centre_of(r, c)
             if is_start:
-                clear = self.free.segment_clear(point, centre, self.free.discs_apart_from(point, discs),
-                                                self.free.start_radius(point))
+                clear = self.free.segment_clear(point, centre, leaving, radius)
             else:
                 clear = self.free.segment_clear(centre, point, discs)
             if clear:
