@@ -1,13 +1,15 @@
-"""Table I over repeated runs: mean +- sample standard deviation, in the paper's layout."""
+"""Table I over repeated runs: mean +- sample standard deviation, in the paper's layout, and
+the 95 % confidence interval of each mean."""
 
 from __future__ import annotations
 
 import csv
 import io
-import math
+from dataclasses import dataclass
 from typing import Any
 
 from analysis.metrics import FAILURE_CAUSES
+from analysis.statistics import mean_ci, mean_std
 
 CAUSE_LABELS = {
     "oem_out_of_fov": "OEM out of FOV (%)",
@@ -35,44 +37,67 @@ ROWS: list[tuple[str, Any, bool]] = [
 ]
 
 
-def mean_std(values: list[float]) -> tuple[float, float]:
-    mean = sum(values) / len(values)
-    if len(values) < 2:
-        return mean, 0.0
-    return mean, math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1))
-
-
 def _format(value: float) -> str:
     if value != 0 and abs(value) < 0.1:
         return f"{value:.2e}"
     return f"{value:.2f}"
 
 
-def table_rows(metrics: list[dict[str, Any]]) -> list[tuple[str, str, float | None, float | None]]:
-    """(label, text, mean, std) per Table-I row; '-' where no run has the metric."""
-    rows: list[tuple[str, str, float | None, float | None]] = []
-    for label, get, with_std in ROWS:
-        values = [get(m) for m in metrics if get(m) is not None]
+@dataclass(frozen=True)
+class Row:
+    label: str
+    text: str  # "mean ± std" (Table I), "mean" for failure rates, "-" when no run has it
+    mean: float | None
+    std: float | None
+    ci: tuple[float, float] | None  # 95 % interval of the mean
+
+
+def metric_values(metrics: list[dict[str, Any]], label: str) -> list[float]:
+    """The values of the Table-I row ``label`` over the runs that have it."""
+    get = next(get for row_label, get, _ in ROWS if row_label == label)
+    return [float(get(m)) for m in metrics if get(m) is not None]
+
+
+def table_rows(metrics: list[dict[str, Any]]) -> list[Row]:
+    """One row per Table-I metric."""
+    rows: list[Row] = []
+    for label, _get, with_std in ROWS:
+        values = metric_values(metrics, label)
         if not values:
-            rows.append((label, "-", None, None))
+            rows.append(Row(label, "-", None, None, None))
             continue
-        mean, std = mean_std([float(v) for v in values])
+        mean, std = mean_std(values)
         text = f"{_format(mean)} ± {_format(std)}" if with_std else _format(mean)
-        rows.append((label, text, mean, std))
+        rows.append(Row(label, text, mean, std, mean_ci(values)))
     return rows
 
 
-def table_markdown(metrics: list[dict[str, Any]], column: str) -> str:
-    lines = [f"| Avg. per experiment (x{len(metrics)}) | {column} |", "|---|---|"]
-    lines += [f"| {label} | {text} |" for label, text, _, _ in table_rows(metrics)]
+def format_ci(ci: tuple[float, float] | None) -> str:
+    return "-" if ci is None else f"[{_format(ci[0])}, {_format(ci[1])}]"
+
+
+def _runs(metrics: list[dict[str, Any]], failed: int) -> str:
+    return f"x{len(metrics)}" + (f", {failed} failed" if failed else "")
+
+
+def table_markdown(metrics: list[dict[str, Any]], column: str, failed: int = 0) -> str:
+    """Table I of the finished runs; ``failed`` runs (no record) are counted in the header."""
+    lines = [f"| Avg. per experiment ({_runs(metrics, failed)}) | {column} | 95 % CI |",
+             "|---|---|---|"]
+    lines += [f"| {row.label} | {row.text} | {format_ci(row.ci)} |" for row in table_rows(metrics)]
     return "\n".join(lines) + "\n"
 
 
-def table_csv(metrics: list[dict[str, Any]]) -> str:
+def _number(value: float | None) -> str:
+    return "" if value is None else f"{value:.6g}"
+
+
+def table_csv(metrics: list[dict[str, Any]], failed: int = 0) -> str:
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(["metric", "mean", "std", "runs"])
-    for label, _text, mean, std in table_rows(metrics):
-        writer.writerow([label, "" if mean is None else f"{mean:.6g}",
-                         "" if std is None else f"{std:.6g}", len(metrics)])
+    writer.writerow(["metric", "mean", "std", "ci95_low", "ci95_high", "runs", "failed_runs"])
+    for row in table_rows(metrics):
+        low, high = row.ci if row.ci is not None else (None, None)
+        writer.writerow([row.label, _number(row.mean), _number(row.std), _number(low),
+                         _number(high), len(metrics), failed])
     return out.getvalue()

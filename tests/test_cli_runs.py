@@ -19,8 +19,9 @@ def test_sweep_writes_runs_and_table_one(tmp_path):
     assert "Task success rate (%)" in table and "OEM path-finding (%)" in table
     assert table == result.stdout
     csv = (out / "table.csv").read_text().splitlines()
-    assert csv[0] == "metric,mean,std,runs" and csv[1].startswith("Task success rate (%),")
-    assert "[2/2]" in result.stderr  # progress
+    assert csv[0] == "metric,mean,std,ci95_low,ci95_high,runs,failed_runs"
+    assert csv[1].startswith("Task success rate (%),")
+    assert "2 runs (0 already recorded)" in result.stderr
     for seed in (0, 1):
         record = json.loads((out / f"seed-{seed:04d}" / "result.json").read_text())
         metrics = record["metrics"]

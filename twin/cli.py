@@ -2,8 +2,9 @@
 
     oemtwin run SCENARIO [--seed N] [--out DIR] [--realtime [--fifo]] [--time-limit-s T] [--perception P]
                          [--calibration C] [--rig RIG] [--planner P]
-    oemtwin sweep SCENARIO --repeats N [--jobs J] --out DIR [--perception P] [--calibration C]
-                           [--planner P]
+    oemtwin sweep SCENARIO --repeats N --out DIR [--set KEY=V1,V2 ...] [--jobs J | --dask ADDR]
+                           [--perception P] [--calibration C] [--planner P] [--quiet]
+    oemtwin compare SWEEP_A SWEEP_B
     oemtwin calibrate SCENARIO [--seed N] [--out calibration.json]
     oemtwin calibrate --rig RIG [--yes] [--out calibration.json]
     oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
@@ -67,10 +68,23 @@ def _parser() -> argparse.ArgumentParser:
                           "package.module:Class")
     run.add_argument("--planner-options", default=None, metavar="JSON",
                      help="override the planner's options (a JSON object)")
-    sweep = sub.add_parser("sweep", help="run seeds 0..N-1 in parallel and print Table I")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="set a scenario key (dotted, e.g. stage.max_speed_mm_s=2); repeatable")
+    sweep = sub.add_parser("sweep", help="run a grid of settings x seeds 0..N-1 in parallel and "
+                           "print Table I (resumable: finished runs are kept)")
     sweep.add_argument("scenario")
     sweep.add_argument("--repeats", type=int, required=True)
-    sweep.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    sweep.add_argument("--set", action="append", default=[], metavar="KEY=V1,V2",
+                       help="a grid axis: a dotted scenario key and its values; repeatable (the "
+                            "grid is their cartesian product)")
+    sweep.add_argument("--jobs", type=int, default=None,
+                       help="local worker processes (default: cores)")
+    sweep.add_argument("--dask", default=None, metavar="ADDR",
+                       help="run on Dask: local:N (a LocalCluster) or tcp://HOST:8786 (a scheduler)")
+    sweep.add_argument("--shared-records", action="store_true",
+                       help="with --dask: workers write records into --out themselves (a path "
+                            "that every worker shares); default: records come back to this client")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar or summary line")
     sweep.add_argument("--out", type=Path, required=True)
     sweep.add_argument("--perception", choices=("truth", "vision"), default=None,
                        help="override the scenario's perception")
@@ -109,6 +123,10 @@ def _parser() -> argparse.ArgumentParser:
     from twin import planners_command
 
     planners_command.add_parser(sub)
+    compare = sub.add_parser("compare", help="per Table-I metric: B - A with its 95 %% interval "
+                             "and a Mann-Whitney U test")
+    compare.add_argument("sweep_a", type=Path, help="a sweep directory, or a cell of a grid")
+    compare.add_argument("sweep_b", type=Path)
     detect = sub.add_parser("detect", help="find OEMs in a brightfield image; prints JSON")
     detect.add_argument("image", type=Path)
     detect.add_argument("--scenario", required=True,
@@ -143,6 +161,10 @@ def _main(argv: list[str] | None) -> int:
         from twin import planners_command
 
         return planners_command.run(args)
+    if args.command == "compare":
+        from twin.compare import compare_command
+
+        return compare_command(args.sweep_a, args.sweep_b)
     if args.command == "detect":
         return _detect(args.image, args.scenario, args.calibration)
     if args.command == "check-rig":
@@ -160,15 +182,26 @@ def _main(argv: list[str] | None) -> int:
         scenario = _with_calibration(scenario, args.calibration)
     scenario = _with_planner(scenario, getattr(args, "planner", None),
                              getattr(args, "planner_options", None))
+    from twin.grid import parse_settings, with_overrides
+
+    settings = parse_settings(getattr(args, "set", []))
+    if args.command == "run":
+        for setting in settings:
+            if len(setting.values) > 1:
+                raise ScenarioError(f"--set {setting.key}: run takes one value (a sweep takes "
+                                    "several)")
+        scenario = with_overrides(scenario, {s.key: s.values[0] for s in settings})
     calibration_path = scenario.calibration_path()
     if calibration_path is not None and args.command in ("run", "sweep"):
         from twin.calibration.file import read_calibration
 
         read_calibration(calibration_path)  # a bad file fails before anything starts
     if args.command in ("run", "sweep"):
+        from twin.grid import cell_scenarios
         from twin.planning.registry import scenario_planner
 
-        scenario_planner(scenario.pathfinding)  # so does a planner that cannot be built
+        for _cell, cell_scenario in cell_scenarios(scenario, settings):
+            scenario_planner(cell_scenario.pathfinding)  # so does a planner that cannot be built
     if args.command == "calibrate":
         return _calibrate(scenario, args.seed, args.out)
     if args.command == "run":
@@ -244,16 +277,35 @@ def _main(argv: list[str] | None) -> int:
         _positive("--repeats", args.repeats)
         _positive("--jobs", args.jobs)
         from scenarios.rig import has_ranges
-        from twin.sweep import run_sweep
+        from twin.executors import ExecutorError, make_executor
+        from twin.sweep import SweepError, SweepInterrupted, run_sweep
 
         if scenario.calibration_path() is not None and has_ranges(scenario) and args.repeats > 1:
             print(f"oemtwin: scenario {scenario.name!r} draws a rig per seed, so one calibration file "
                   "cannot serve a sweep: use --calibration measure", file=sys.stderr)
             return EXIT_BAD_INPUT
-
-        table = run_sweep(scenario, args.scenario, args.repeats, args.out, jobs=args.jobs)
-        print(table, end="")
-        return 0
+        try:
+            executor = make_executor(args.jobs, args.dask, args.shared_records)
+        except ExecutorError as exc:
+            print(f"oemtwin: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        try:
+            report = run_sweep(scenario, args.repeats, args.out, settings, executor,
+                               progress=False if args.quiet else None)
+        except SweepError as exc:
+            print(f"oemtwin: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        except SweepInterrupted as exc:
+            print(f"oemtwin: sweep interrupted: {exc}", file=sys.stderr)
+            return 130
+        finally:
+            executor.close()
+        print(report.markdown, end="")
+        if not args.quiet:
+            failed = f", {report.failed} failed" if report.failed else ""
+            print(f"oemtwin: {report.ran} runs{failed} ({report.reused} already recorded) on "
+                  f"{executor.name} in {report.wall_s:.1f} s -> {args.out}", file=sys.stderr)
+        return 1 if report.failed else 0
     return EXIT_BAD_INPUT
 
 

@@ -11,6 +11,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ def dumps_json(data: Any) -> str:
     return json.dumps(data, indent=2, sort_keys=True, ensure_ascii=False) + "\n"
 
 
-def write_record(out_dir: Path, files: dict[str, str | bytes]) -> None:
+def write_record(out_dir: Path, files: Mapping[str, str | bytes]) -> None:
     """Write every file into a temporary sibling directory, then swap it into place.
 
     Either the whole record appears or nothing changes.

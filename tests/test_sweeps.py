@@ -1,0 +1,208 @@
+"""Sweeps: parameter grids, resuming after SIGKILL, failed runs, Dask, and compare."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from scipy import stats
+
+from analysis.statistics import compare_samples, mean_ci, mean_std
+
+
+def oemtwin(*args, timeout=600, **kwargs):
+    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, check=False, **kwargs)
+
+
+TABLES = ("table.md", "table.csv", "summary.md", "summary.csv")
+RECORD = ("result.json", "events.jsonl", "trajectories.csv")
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted sweep of smoke, seeds 0-3, on local processes."""
+    out = tmp_path_factory.mktemp("reference") / "sweep"
+    result = oemtwin("sweep", "smoke", "--repeats", "4", "--jobs", "2", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    return out
+
+
+def same_sweep(a, b, seeds=range(4)):
+    for name in TABLES:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    for seed in seeds:
+        for name in RECORD:
+            assert (a / f"seed-{seed:04d}" / name).read_bytes() == \
+                (b / f"seed-{seed:04d}" / name).read_bytes(), (seed, name)
+
+
+def test_a_sweep_says_what_it_ran_and_a_second_one_reuses_every_run(reference):
+    table = (reference / "table.md").read_text()
+    assert table.startswith("| Avg. per experiment (x4) | smoke (oemtwin) | 95 % CI |")
+    manifest = json.loads((reference / "sweep.json").read_text())
+    assert manifest["repeats"] == 4 and manifest["settings"] == []
+    stamps = {p: p.stat().st_mtime_ns for p in reference.glob("seed-*/result.json")}
+    again = oemtwin("sweep", "smoke", "--repeats", "4", "--out", str(reference))
+    assert again.returncode == 0, again.stderr
+    assert "0 runs (4 already recorded)" in again.stderr
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+
+
+def test_dask_local_cluster_gives_the_local_executors_bytes(reference, tmp_path):
+    out = tmp_path / "dask"
+    result = oemtwin("sweep", "smoke", "--repeats", "4", "--dask", "local:2", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "Dask LocalCluster of 2 workers" in result.stderr
+    same_sweep(reference, out)
+
+
+def test_sigkill_then_the_same_command_finishes_only_what_is_missing(reference, tmp_path):
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "twin.cli", "sweep", "smoke", "--repeats", "4", "--jobs", "1",
+               "--out", str(out)]
+    sweep = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while len(list(out.glob("seed-*/result.json"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    # while it runs, a second sweep into the same directory is refused
+    second = oemtwin("sweep", "smoke", "--repeats", "4", "--out", str(out))
+    assert second.returncode == 2 and "another sweep is writing into it" in second.stderr
+    sweep.send_signal(signal.SIGKILL)
+    sweep.wait()
+    finished = sorted(out.glob("seed-*/result.json"))
+    assert 2 <= len(finished) < 4
+    time.sleep(1.0)  # the run under way notices that its parent died, and exits unrecorded
+    assert sorted(out.glob("seed-*/result.json")) == finished
+    stamps = {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in finished}
+    resumed = oemtwin("sweep", "smoke", "--repeats", "4", "--jobs", "2", "--out", str(out))
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{4 - len(finished)} runs ({len(finished)} already recorded)" in resumed.stderr
+    assert {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in finished} == stamps
+    same_sweep(reference, out)
+    assert not [p for p in out.iterdir() if p.name.startswith(".seed-")]
+
+
+def test_a_2_x_2_grid_has_a_row_a_cell_and_settings_per_cell(tmp_path):
+    out = tmp_path / "grid"
+    result = oemtwin("sweep", "smoke", "--repeats", "2", "--set", "stage.max_speed_mm_s=2,5",
+                     "--set", "oems.count=1,2", "--set", "time_limit_s=60", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    cells = sorted(p.name for p in out.iterdir() if p.is_dir())
+    assert cells == [f"stage.max_speed_mm_s={v}__oems.count={n}__time_limit_s=60"
+                     for v in (2, 5) for n in (1, 2)]
+    assert result.stdout == (out / "summary.md").read_text()
+    rows = (out / "summary.csv").read_text().splitlines()
+    assert rows[0].startswith("stage.max_speed_mm_s,oems.count,time_limit_s,runs,failed_runs,")
+    assert [r.split(",")[:5] for r in rows[1:]] == [[v, n, "60", "2", "0"] for v in ("2", "5")
+                                                     for n in ("1", "2")]
+    for cell in cells:
+        settings = json.loads((out / cell / "cell.json").read_text())["settings"]
+        for seed in (0, 1):
+            record = json.loads((out / cell / f"seed-{seed:04d}" / "result.json").read_text())
+            assert len(record["oems"]) == settings["oems.count"]
+            assert record["sim_time_s"] <= 60
+        assert "stage.max_speed_mm_s=" in (out / cell / "table.md").read_text().splitlines()[0]
+
+    a, b = out / cells[1], out / cells[3]  # two OEMs: stage at 2 and at 5 mm/s
+    compared = oemtwin("compare", str(a), str(b))
+    assert compared.returncode == 0, compared.stderr
+    times = [[json.loads((c / f"seed-{s:04d}" / "result.json").read_text())["metrics"]["time_s"]
+              for s in (0, 1)] for c in (a, b)]
+    row = next(line for line in compared.stdout.splitlines() if line.startswith("| Time (s) |"))
+    difference = sum(times[1]) / 2 - sum(times[0]) / 2
+    assert f"{difference:+.4g}" in row
+    p = stats.mannwhitneyu(times[1], times[0], alternative="two-sided").pvalue
+    assert row.rstrip(" |").endswith(f"{p:.3g}")
+    assert "the same seeds" in compared.stdout
+    refused = oemtwin("compare", str(out), str(a))
+    assert refused.returncode == 2 and "a grid sweep; name one of its cells" in refused.stderr
+    other = oemtwin("sweep", "smoke", "--repeats", "2", "--set", "oems.count=1", "--out", str(out))
+    assert other.returncode == 2 and "holds a sweep of another settings" in other.stderr
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("stage.max_sped=1", "stage.max_sped: unknown key; did you mean 'stage.max_speed_mm_s'?"),
+    ("oems.count=2,zero", "oems.count: Input should be a valid integer"),
+    ("oems.count=0", "oems.count: Input should be greater than or equal to 1"),
+    ("oems.count", "expected KEY=VALUE"),
+    ("oems.count=1,1", "a value given twice"),
+    ("oems.count.x=1", "oems.count is a value, not a table"),
+])
+def test_a_bad_setting_is_one_line_and_nothing_is_written(tmp_path, spec, message):
+    out = tmp_path / "sweep"
+    result = oemtwin("sweep", "smoke", "--repeats", "2", "--set", spec, "--out", str(out))
+    assert result.returncode == 2
+    assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_run_takes_set_with_one_value(tmp_path):
+    out = tmp_path / "run"
+    result = oemtwin("run", "smoke", "--set", "oems.count=1", "--set", "targets.count=1",
+                     "--set", "time_limit_s=30", "--out", str(out), "--quiet")
+    assert result.returncode == 0, result.stderr
+    record = json.loads((out / "result.json").read_text())
+    assert len(record["oems"]) == 1 and record["targets"]["count"] == 1
+    assert record["sim_time_s"] <= 30
+    two = oemtwin("run", "smoke", "--set", "oems.count=1,2", "--out", str(tmp_path / "x"))
+    assert two.returncode == 2 and "run takes one value" in two.stderr
+
+
+def test_runs_that_raise_are_recorded_failed_and_the_sweep_goes_on(tmp_path, capsys):
+    from scenarios import load_scenario
+    from twin.executors import LocalProcesses
+    from twin.grid import with_overrides
+    from twin.sweep import run_sweep
+
+    scenario = with_overrides(load_scenario("smoke"), {
+        "pathfinding.planner": "tests.raising_planner:Raises"})
+    out = tmp_path / "failing"
+    report = run_sweep(scenario, 2, out, executor=LocalProcesses(2), progress=True)
+    assert report.failed == 2 and report.ran == 2
+    err = capsys.readouterr().err
+    assert "2/2" in err and "failed 2" in err  # the progress bar
+    for seed in (0, 1):
+        failed = json.loads((out / f"seed-{seed:04d}" / "failed.json").read_text())
+        assert failed["error"] == "RuntimeError: this planner always raises"
+        assert "raising_planner.py" in failed["detail"]
+    assert (out / "table.md").read_text().startswith("| Avg. per experiment (x0, 2 failed) |")
+    assert report.markdown == (out / "table.md").read_text()
+    # the failed runs are tried again by the next sweep of the same directory
+    again = run_sweep(scenario, 2, out, executor=LocalProcesses(2), progress=False)
+    assert again.ran == 2 and again.reused == 0
+
+
+class KillsItsReader:
+    """Unpickled in the run's process, it kills that process (as the OOM killer would)."""
+
+    def __reduce__(self):
+        return os.system, ("kill -9 $PPID",)
+
+
+def test_a_process_that_dies_is_a_failed_run_not_a_crash():
+    from twin.sweep_worker import RunTask, run_in_fresh_process
+
+    outcome = run_in_fresh_process(RunTask(KillsItsReader(), 0))
+    assert outcome.failed and outcome.files == {}
+    assert outcome.error == "the run's process killed by SIGKILL"
+
+
+def test_confidence_intervals_and_comparisons_are_scipys():
+    values = [96.0, 100.0, 91.0, 100.0, 98.0]
+    low, high = mean_ci(values)
+    mean, _std = mean_std(values)
+    expected = stats.t.interval(0.95, len(values) - 1, loc=mean, scale=stats.sem(values))
+    assert (low, high) == pytest.approx(expected)
+    assert mean_ci([1.0]) is None
+    a, b = [1.0, 2.0, 3.0, 4.0], [3.0, 5.0, 6.0, 8.0]
+    c = compare_samples(a, b)
+    assert c.difference == pytest.approx(3.0)
+    welch = stats.ttest_ind(b, a, equal_var=False).confidence_interval(0.95)
+    assert c.ci == pytest.approx((welch.low, welch.high))
+    assert c.p_value == pytest.approx(stats.mannwhitneyu(b, a, alternative="two-sided").pvalue)
+    same = compare_samples([100.0] * 3, [100.0] * 3)
+    assert same.ci == (0.0, 0.0) and same.p_value == 1.0
