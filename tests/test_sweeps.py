@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import cv2
 import pytest
 from scipy import stats
 
@@ -120,6 +121,14 @@ def test_a_2_x_2_grid_has_a_row_a_cell_and_settings_per_cell(tmp_path):
     assert "the same seeds" in compared.stdout
     refused = oemtwin("compare", str(out), str(a))
     assert refused.returncode == 2 and "a grid sweep; name one of its cells" in refused.stderr
+    pictures = oemtwin("plot", str(out))
+    assert pictures.returncode == 0, pictures.stderr
+    names = sorted(line.rsplit("/", 1)[1] for line in pictures.stdout.split())
+    assert names == ["against_stage_max_speed_mm_s.png", "against_stage_max_speed_mm_s.svg",
+                     "distributions.png", "distributions.svg"]
+    for name in ("distributions.png", "against_stage_max_speed_mm_s.png"):
+        image = cv2.imread(str(out / "plots" / name))
+        assert image is not None and image.shape[1] > 1000 and image.std() > 20, name
     other = oemtwin("sweep", "smoke", "--repeats", "2", "--set", "oems.count=1", "--out", str(out))
     assert other.returncode == 2 and "holds a sweep of another settings" in other.stderr
 

@@ -5,6 +5,8 @@
     oemtwin sweep SCENARIO --repeats N --out DIR [--set KEY=V1,V2 ...] [--jobs J | --dask ADDR]
                            [--perception P] [--calibration C] [--planner P] [--quiet]
     oemtwin compare SWEEP_A SWEEP_B
+    oemtwin plot RUN_DIR | SWEEP_DIR [--out DIR]
+    oemtwin video RUN_DIR --out run.mp4 [--speed X] [--fps N] [--width-px W]
     oemtwin calibrate SCENARIO [--seed N] [--out calibration.json]
     oemtwin calibrate --rig RIG [--yes] [--out calibration.json]
     oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
@@ -127,6 +129,18 @@ def _parser() -> argparse.ArgumentParser:
                              "and a Mann-Whitney U test")
     compare.add_argument("sweep_a", type=Path, help="a sweep directory, or a cell of a grid")
     compare.add_argument("sweep_b", type=Path)
+    plot = sub.add_parser("plot", help="draw a run (map, trajectories, failures, fields of view) "
+                          "or a sweep (Table-I distributions, a metric against a grid key)")
+    plot.add_argument("path", type=Path, help="a run directory or a sweep directory")
+    plot.add_argument("--out", type=Path, default=None,
+                      help="where the PNG and SVG files go (default: RUN_DIR, or SWEEP_DIR/plots)")
+    video = sub.add_parser("video", help="replay a run from its record as an MP4")
+    video.add_argument("run_dir", type=Path)
+    video.add_argument("--out", type=Path, required=True, help="the .mp4 file to write")
+    video.add_argument("--speed", type=float, default=20.0,
+                       help="simulated seconds per video second (default 20)")
+    video.add_argument("--fps", type=int, default=20, help="frames per second (default 20)")
+    video.add_argument("--width-px", type=int, default=960, help="frame width (default 960)")
     detect = sub.add_parser("detect", help="find OEMs in a brightfield image; prints JSON")
     detect.add_argument("image", type=Path)
     detect.add_argument("--scenario", required=True,
@@ -165,6 +179,8 @@ def _main(argv: list[str] | None) -> int:
         from twin.compare import compare_command
 
         return compare_command(args.sweep_a, args.sweep_b)
+    if args.command in ("plot", "video"):
+        return _draw(args)
     if args.command == "detect":
         return _detect(args.image, args.scenario, args.calibration)
     if args.command == "check-rig":
@@ -307,6 +323,42 @@ def _main(argv: list[str] | None) -> int:
                   f"{executor.name} in {report.wall_s:.1f} s -> {args.out}", file=sys.stderr)
         return 1 if report.failed else 0
     return EXIT_BAD_INPUT
+
+
+def _draw(args: argparse.Namespace) -> int:
+    """``oemtwin plot`` and ``oemtwin video``: files from records alone; prints what it wrote."""
+    from analysis.run_record import RecordError, read_run
+
+    try:
+        if args.command == "video":
+            _positive("--speed", args.speed)
+            _positive("--fps", args.fps)
+            if args.width_px < 64:
+                raise RecordError(f"--width-px must be at least 64 (got {args.width_px})")
+            if args.out.suffix.lower() != ".mp4":
+                raise RecordError(f"--out {args.out}: must name an .mp4 file")
+            from analysis.video import write_video
+
+            frames = write_video(read_run(args.run_dir), args.out, args.speed, args.fps,
+                                 args.width_px)
+            print(f"oemtwin: {args.out}: {frames} frames at {args.fps} fps ({args.speed:g}x)",
+                  file=sys.stderr)
+            return 0
+        from analysis.plots import plot_run, plot_sweep
+
+        path = args.path
+        if (path / "result.json").is_file():
+            written = plot_run(read_run(path), (args.out or path) / "plot")
+        elif path.is_dir():
+            written = plot_sweep(path, args.out or path / "plots")
+        else:
+            raise RecordError(f"{path}: no such run or sweep directory")
+    except RecordError as exc:
+        print(f"oemtwin: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    for file in written:
+        print(file)
+    return 0
 
 
 def _with_planner(scenario: Scenario, planner: str | None, options_json: str | None) -> Scenario:

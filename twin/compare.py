@@ -7,9 +7,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from analysis.run_record import sweep_results
 from analysis.statistics import compare_samples
 from analysis.table import ROWS, format_ci, metric_values
-from twin.sweep import sweep_runs
 
 EXIT_BAD_INPUT = 2
 
@@ -21,7 +21,7 @@ class CompareError(ValueError):
 def _records(path: Path) -> list[dict[str, Any]]:
     if not path.is_dir():
         raise CompareError(f"{path}: no such sweep directory")
-    records = sweep_runs(path)
+    records = sweep_results(path)
     if not records:
         try:
             manifest = json.loads((path / "sweep.json").read_text(encoding="utf-8"))

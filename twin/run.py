@@ -37,6 +37,7 @@ from twin.calibration.simulated import calibrate_simulated, rig_identity
 from twin.control import Controller, Devices
 from twin.engine import RunStopped, Scheduler, fifo_priority, normal_priority
 from twin.interlock import Fault
+from twin.map_record import map_files
 from twin.records import RESULT_SCHEMA, dumps_json, write_record
 
 _VERSIONED = ("oemtwin", "numpy", "scipy", "simpy", "ompl", "ortools", "numba")
@@ -389,6 +390,7 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
             "trajectories.csv": trajectory,
             "timing.json": dumps_json(timing),
             **controller.calibration_files,
+            **map_files(controller.state),
         })
     # Drop OMPL-backed and numba-backed objects before the interpreter exits.
     del controller, rig, scheduler

@@ -211,20 +211,3 @@ def _write_tables(scenario: Scenario, cells: list[tuple[Cell, Scenario]], cell_d
     files[out_dir / "summary.csv"] = summary_csv(results)
     write_files_atomic(files)
     return files[cell_dirs[0] / "table.md"] if len(cells) == 1 and not cells[0][0].name else summary
-
-
-def sweep_runs(sweep_dir: Path) -> list[dict[str, Any]]:
-    """The complete run records under a sweep or cell directory (its ``seed-*`` directories),
-    in seed order."""
-    records = []
-    for run_dir in sorted(Path(sweep_dir).glob("seed-*")):
-        try:
-            records.append(json.loads((run_dir / "result.json").read_text(encoding="utf-8")))
-        except (OSError, ValueError):
-            continue
-    return records
-
-
-def is_sweep(path: Path) -> bool:
-    return any(Path(path).glob("seed-*/result.json")) or (Path(path) / "sweep.json").is_file()
-
