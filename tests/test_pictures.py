@@ -49,14 +49,27 @@ def test_plot_of_a_run_draws_trajectories_in_their_colours(run_dir, tmp_path):
     assert root.tag.endswith("svg") and len(list(root.iter())) > 100
 
 
-def test_video_replays_the_run(run_dir, tmp_path):
-    import imageio.v3 as iio
+def decoded_frames(path):
+    """Every frame of a video, decoded by OpenCV's FFmpeg (not the writer's own library)."""
+    capture = cv2.VideoCapture(str(path))
+    frames = []
+    try:
+        while True:
+            ok, frame = capture.read()
+            if not ok:
+                break
+            frames.append(frame)
+    finally:
+        capture.release()
+    return np.array(frames)
 
+
+def test_video_replays_the_run(run_dir, tmp_path):
     out = tmp_path / "run.mp4"
     result = oemtwin("video", str(run_dir), "--out", str(out), "--speed", "10", "--fps", "10",
                      "--width-px", "480")
     assert result.returncode == 0, result.stderr
-    frames = iio.imread(out)
+    frames = decoded_frames(out)
     end_s = json.loads((run_dir / "result.json").read_text())["sim_time_s"]
     assert abs(len(frames) - end_s) <= 2  # one frame per simulated second at 10x and 10 fps
     assert frames.shape[1:] == (320, 480, 3)
