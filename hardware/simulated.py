@@ -347,6 +347,17 @@ class SimCamera(Camera):
             levels = cv2.add(levels, light)
         return Frame(self._renderer.expose(levels, gain), now, self._exposure_ms)
 
+    def peek(self) -> Frame:
+        """A frame like :meth:`snap` that leaves the sensor's noise sequence where it was, so
+        that the frames the run itself takes stay the same (a replay's extra frames)."""
+        if self._renderer is None:
+            self._renderer = self._factory()
+        saved = self._renderer.noise_state
+        try:
+            return self.snap()
+        finally:
+            self._renderer.noise_state = saved
+
     def get_shape_px(self) -> tuple[int, int]:
         return self._optics.camera.height_px, self._optics.camera.width_px
 

@@ -17,7 +17,9 @@ pre-generated bank of shot-plus-read noise frames.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -245,6 +247,15 @@ class BrightfieldRenderer:
         if light is not None:
             levels = cv2.add(levels, light)
         return self.expose(levels, exposure_gain)
+
+    @property
+    def noise_state(self) -> Mapping[str, Any]:
+        """Where the sensor's noise sequence stands; assigning it back rewinds the sequence."""
+        return self._rng.bit_generator.state
+
+    @noise_state.setter
+    def noise_state(self, state: Mapping[str, Any]) -> None:
+        self._rng.bit_generator.state = state
 
     def expose(self, levels: np.ndarray, exposure_gain: float = 1.0) -> np.ndarray:
         """Radiance levels (uint8, 255 saturates) to a uint16 frame of the sensor."""

@@ -94,3 +94,38 @@ def test_a_record_without_a_map_or_a_bad_option_is_one_line(run_dir, tmp_path):
         assert result.returncode == 2, args
         assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1, args
     assert not (tmp_path / "x.mp4").exists()
+
+
+def test_video_with_the_camera_re_runs_the_recorded_run(run_dir, tmp_path):
+    out = tmp_path / "camera.mp4"
+    result = oemtwin("video", str(run_dir), "--out", str(out), "--camera", "--speed", "13",
+                     "--fps", "1", "--width-px", "480")
+    assert result.returncode == 0, result.stderr
+    frames = decoded_frames(out)
+    assert frames.shape[1:] == (320, 480 + 320, 3)  # the map, and the square camera beside it
+    camera = frames[:, :, 480:]
+    assert all(frame.std() > 10 for frame in camera)
+    # the camera follows the stage: its view changes over the run
+    assert np.abs(camera[0].astype(int) - camera[-1].astype(int)).mean() > 5
+
+
+def test_a_replay_that_is_not_the_recorded_run_writes_nothing(run_dir, tmp_path):
+    edited = tmp_path / "edited"
+    edited.mkdir()
+    for file in run_dir.iterdir():
+        (edited / file.name).write_bytes(file.read_bytes())
+    rows = (edited / "trajectories.csv").read_text().splitlines()
+    t, oem, x, *rest = rows[7].split(",")
+    rows[7] = ",".join([t, oem, f"{float(x) + 1:.3f}", *rest])
+    (edited / "trajectories.csv").write_text("\n".join(rows) + "\n")
+    out = tmp_path / "x.mp4"
+    result = oemtwin("video", str(edited), "--out", str(out), "--camera", "--speed", "26",
+                     "--fps", "1", "--width-px", "256")
+    assert result.returncode == 2
+    assert "the re-run differs from the record from trajectory row 7 on" in result.stderr
+    assert not out.exists() and not list(tmp_path.glob(".*.mp4"))
+    scenario = json.loads((edited / "scenario.json").read_text())
+    scenario["oems"]["max_speed_mm_s"] = 0.3
+    (edited / "scenario.json").write_text(json.dumps(scenario))
+    result = oemtwin("video", str(edited), "--out", str(out), "--camera")
+    assert result.returncode == 2 and "scenario.json is not the scenario of result.json" in result.stderr

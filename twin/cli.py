@@ -6,7 +6,7 @@
                            [--perception P] [--calibration C] [--planner P] [--quiet]
     oemtwin compare SWEEP_A SWEEP_B
     oemtwin plot RUN_DIR | SWEEP_DIR [--out DIR]
-    oemtwin video RUN_DIR --out run.mp4 [--speed X] [--fps N] [--width-px W]
+    oemtwin video RUN_DIR --out run.mp4 [--speed X] [--fps N] [--width-px W] [--camera]
     oemtwin calibrate SCENARIO [--seed N] [--out calibration.json]
     oemtwin calibrate --rig RIG [--yes] [--out calibration.json]
     oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
@@ -141,6 +141,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="simulated seconds per video second (default 20)")
     video.add_argument("--fps", type=int, default=20, help="frames per second (default 20)")
     video.add_argument("--width-px", type=int, default=960, help="frame width (default 960)")
+    video.add_argument("--camera", action="store_true",
+                       help="beside the map, the camera's frames: the run re-run on the twin from "
+                            "its record (scenario.json and seed), checked against its trajectories")
     detect = sub.add_parser("detect", help="find OEMs in a brightfield image; prints JSON")
     detect.add_argument("image", type=Path)
     detect.add_argument("--scenario", required=True,
@@ -339,8 +342,16 @@ def _draw(args: argparse.Namespace) -> int:
                 raise RecordError(f"--out {args.out}: must name an .mp4 file")
             from analysis.video import write_video
 
+            camera = None
+            if args.camera:
+                from functools import partial
+
+                from twin.replay import camera_frames, recorded_scenario
+
+                recorded_scenario(args.run_dir)  # a record that cannot be re-run fails first
+                camera = partial(camera_frames, args.run_dir)
             frames = write_video(read_run(args.run_dir), args.out, args.speed, args.fps,
-                                 args.width_px)
+                                 args.width_px, camera)
             print(f"oemtwin: {args.out}: {frames} frames at {args.fps} fps ({args.speed:g}x)",
                   file=sys.stderr)
             return 0

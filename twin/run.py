@@ -389,6 +389,7 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
             "events.jsonl": events,
             "trajectories.csv": trajectory,
             "timing.json": dumps_json(timing),
+            "scenario.json": dumps_json(scenario.model_dump(mode="json")),
             **controller.calibration_files,
             **map_files(controller.state),
         })
