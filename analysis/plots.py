@@ -14,7 +14,7 @@ from matplotlib.patches import Circle, Rectangle
 
 from analysis.run_record import RecordError, RunRecord, sweep_results
 from analysis.statistics import mean_ci
-from analysis.table import metric_values
+from analysis.table import metric_values, within_range
 
 # Fig. 4's colours: drop-off green, parking blue, targets purple
 DROPOFF, PARKING, TARGET, FAILURE = "#2ca02c", "#1f77b4", "#9467bd", "#d62728"
@@ -34,7 +34,8 @@ def _save(figure: Figure, out_stem: Path) -> list[Path]:
     written = []
     for extension in FORMATS:
         path = out_stem.with_suffix(f".{extension}")
-        figure.savefig(path, dpi=150, metadata=_SVG_METADATA if extension == "svg" else None)
+        figure.savefig(path, dpi=150, bbox_inches="tight",
+                       metadata=_SVG_METADATA if extension == "svg" else None)
         written.append(path)
     return written
 
@@ -50,7 +51,7 @@ def plot_run(record: RunRecord, out_stem: Path) -> list[Path]:
     failures. Returns the files written."""
     description = record.map
     width_um, height_um = description["size_um"]
-    figure = Figure(figsize=(10, 10 * height_um / width_um + 1.2), layout="constrained")
+    figure = Figure(figsize=(10, 7.6 * height_um / width_um + 1.0), layout="constrained")
     axes = figure.add_subplot()
     axes.imshow(np.where(record.obstacles, 0.15, 0.97), cmap="gray", vmin=0, vmax=1,
                 origin="lower", extent=(0, width_um, 0, height_um), interpolation="nearest")
@@ -95,7 +96,8 @@ def plot_run(record: RunRecord, out_stem: Path) -> list[Path]:
         failed_label = "_"
         axes.annotate(f"OEM {row['oem']}: {row['cause']}\nat {row['t_s']:.0f} s",
                       (float(where[0]), float(where[1])),
-                      xytext=(8, 8), textcoords="offset points", fontsize=8, color=FAILURE)
+                      xytext=(8, 8), textcoords="offset points", fontsize=8, color=FAILURE,
+                      bbox={"facecolor": "white", "alpha": 0.75, "edgecolor": "none", "pad": 1})
     metrics = record.result["metrics"]
     axes.set_title(f"{record.result['scenario']}, seed {record.result['seed']}: task success "
                    f"{metrics['task_success_rate']:.0f} %, {metrics['time_s']:.0f} s, "
@@ -144,8 +146,9 @@ def _cells(sweep_dir: Path) -> tuple[list[str], list[dict[str, Any]], list[list[
     return keys, settings, metrics
 
 
-def _label(settings: dict[str, Any], keys: list[str]) -> str:
-    return ", ".join(f"{key.rsplit('.', 1)[-1]}={settings[key]}" for key in keys) or "all runs"
+def _label(settings: dict[str, Any], keys: list[str], short: bool = True) -> str:
+    return ", ".join(f"{key.rsplit('.', 1)[-1] if short else key}={settings[key]}"
+                     for key in keys) or "all runs"
 
 
 def plot_sweep(sweep_dir: Path, out_dir: Path) -> list[Path]:
@@ -181,7 +184,7 @@ def _plot_against(keys: list[str], settings: list[dict[str, Any]],
     key, others = keys[0], keys[1:]
     series: dict[str, list[tuple[Any, list[dict[str, Any]]]]] = {}
     for cell_settings, cell_metrics in zip(settings, metrics):
-        series.setdefault(_label(cell_settings, others), []).append((cell_settings[key], cell_metrics))
+        series.setdefault(_label(cell_settings, others, short=False), []).append((cell_settings[key], cell_metrics))
     numeric = all(isinstance(s[key], (int, float)) and not isinstance(s[key], bool) for s in settings)
     figure = Figure(figsize=(4 * len(SWEEP_METRICS), 4), layout="constrained")
     for index, (metric, axis_label) in enumerate(SWEEP_METRICS):
@@ -193,7 +196,7 @@ def _plot_against(keys: list[str], settings: list[dict[str, Any]],
                 if not values:
                     continue
                 mean = sum(values) / len(values)
-                ci = mean_ci(values) or (mean, mean)
+                ci = within_range(metric, mean_ci(values)) or (mean, mean)
                 xs.append(x if numeric else position)
                 means.append(mean)
                 lows.append(mean - ci[0])

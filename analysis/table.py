@@ -68,8 +68,17 @@ def table_rows(metrics: list[dict[str, Any]]) -> list[Row]:
             continue
         mean, std = mean_std(values)
         text = f"{_format(mean)} ± {_format(std)}" if with_std else _format(mean)
-        rows.append(Row(label, text, mean, std, mean_ci(values)))
+        rows.append(Row(label, text, mean, std, within_range(label, mean_ci(values))))
     return rows
+
+
+def within_range(label: str, ci: tuple[float, float] | None) -> tuple[float, float] | None:
+    """The interval clipped to what the metric can be: every Table-I metric is >= 0, rates
+    (%) are <= 100 (a t-interval of bounded values otherwise reaches past them)."""
+    if ci is None:
+        return None
+    high = min(ci[1], 100.0) if label.endswith("(%)") else ci[1]
+    return max(ci[0], 0.0), high
 
 
 def format_ci(ci: tuple[float, float] | None) -> str:

@@ -215,3 +215,14 @@ def test_confidence_intervals_and_comparisons_are_scipys():
     assert c.p_value == pytest.approx(stats.mannwhitneyu(b, a, alternative="two-sided").pvalue)
     same = compare_samples([100.0] * 3, [100.0] * 3)
     assert same.ci == (0.0, 0.0) and same.p_value == 1.0
+    # a table's interval stays within what the metric can be
+    from analysis.metrics import FAILURE_CAUSES
+    from analysis.table import table_rows
+
+    runs = [{"task_success_rate": v, "task_failure_rate": 100 - v,
+             "failure_rates": dict.fromkeys(FAILURE_CAUSES, 0.0),
+             "pathfinding_success_rate": 100.0, "displacement_mm": 1.0, "time_s": 10.0,
+             "speed_of_oems_mm_s": 0.1, "speed_per_oem_mm_s": 0.1} for v in (100.0, 90.0, 100.0)]
+    rows = {row.label: row for row in table_rows(runs)}
+    assert rows["Task success rate (%)"].ci[1] == 100.0
+    assert rows["Task failure rate (%)"].ci[0] == 0.0
