@@ -59,6 +59,27 @@ def test_dask_local_cluster_gives_the_local_executors_bytes(reference, tmp_path)
     assert result.returncode == 0, result.stderr
     assert "Dask LocalCluster of 2 workers" in result.stderr
     same_sweep(reference, out)
+    # the workers write the records themselves into a directory that they share
+    shared = tmp_path / "shared"
+    result = oemtwin("sweep", "smoke", "--repeats", "4", "--dask", "local:2", "--shared-records",
+                     "--out", str(shared))
+    assert result.returncode == 0, result.stderr
+    same_sweep(reference, shared)
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--shared-records",), "--shared-records needs --dask"),
+    (("--dask", "local:2", "--jobs", "2"), "--jobs is for local processes"),
+    (("--dask", "local:zero"), "expected local:N with N >= 1 workers"),
+    (("--dask", "localhost"), "expected local:N or a scheduler address"),
+    (("--dask", "tcp://127.0.0.1:9"), "no scheduler answered"),
+])
+def test_a_bad_executor_is_one_line_before_anything_runs(tmp_path, args, message):
+    out = tmp_path / "sweep"
+    result = oemtwin("sweep", "smoke", "--repeats", "2", *args, "--out", str(out))
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert not out.exists()
 
 
 def test_sigkill_then_the_same_command_finishes_only_what_is_missing(reference, tmp_path):
