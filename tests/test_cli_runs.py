@@ -163,3 +163,19 @@ def test_detect_refuses_unreadable_and_wrong_sized_images(tmp_path):
         result = oemtwin("detect", str(path), "--scenario", "paper-on-device")
         assert result.returncode == 2 and words in result.stderr
         assert len(result.stderr.strip().splitlines()) == 1 and result.stdout == ""
+
+
+def test_detect_without_a_calibration_finds_the_oems_of_an_uncalibrated_rig(tmp_path):
+    # seed 6003's rig draws a pixel size 8 % below the scenario's nominal 1.65 um
+    out = tmp_path / "snap"
+    assert oemtwin("snap", "paper-on-device", "--seed", "6003", "--out", str(out)).returncode == 0
+    result = oemtwin("detect", str(out / "frame.tif"), "--scenario", "paper-on-device")
+    assert result.returncode == 0, result.stderr
+    truth = json.loads((out / "truth.json").read_text())
+    found = json.loads(result.stdout)
+    assert len(found) == len(truth["oems"]) > 0
+    for t in truth["oems"]:
+        assert min(((f["x_px"] - t["x_px"]) ** 2 + (f["y_px"] - t["y_px"]) ** 2) ** 0.5
+                   for f in found) <= 2.0
+    estimate = float(result.stderr.split("pixel size ")[1].split(" um")[0])
+    assert abs(estimate / truth["optics"]["pixel_size_um"] - 1) < 0.015

@@ -122,3 +122,43 @@ def test_oems_are_found_when_half_the_frame_is_off_the_device(seed):
     scores = score_frame(rig, detector_for(rig), gate_px(rig))
     assert scores["true_positives"] + scores["false_negatives"] >= 1
     assert scores["false_negatives"] == 0 and scores["false_positives"] == 0
+
+
+# Drawn rigs whose pixel sizes lie 8 %, 3.5 % and 3 % from the nominal 1.65 um (seeds not looked
+# at while the search was written: it was tried on seeds 500-502 and 3000-3009)
+OFF_SCALE_SEEDS = (6003, 6000, 6001)
+
+
+def test_without_a_calibration_the_detector_finds_the_pixel_size_and_every_oem():
+    from scenarios.schema import central
+    from twin.perception.scale_search import detect_at_unknown_scale
+
+    scenario = load_scenario("paper-on-device")
+    geometry = CogwheelGeometry.from_config(scenario.oems)
+    nominal_um = central(scenario.optics.pixel_size_um)
+    frames = []
+    for seed in OFF_SCALE_SEEDS:
+        rig = SimulatedRig(scenario, seed, clock_s=lambda: 0.0)
+        true_um = rig.optics.camera.pixel_size_um
+        image = rig.camera.snap().image
+        plain = OemDetector(geometry, nominal_um, bit_depth=16).detect(image)
+        search = detect_at_unknown_scale(image, geometry, nominal_um, bit_depth=16)
+        assert abs(search.pixel_size_um / true_um - 1) < 0.015, seed
+        low, high = search.searched_um
+        assert low < 0.9 * nominal_um and high > 1.1 * nominal_um
+        scores = detection_scores([d.as_dict() for d in search.detections],
+                                  rig.frame_truth()["oems"], gate_px(rig))
+        assert scores["false_negatives"] == scores["false_positives"] == 0, seed
+        assert scores["true_positives"] == len(rig.frame_truth()["oems"]) > 0, seed
+        if seed == 6003:  # 8 % off: at the nominal pixel size the detector misses OEMs
+            assert len(plain) < len(search.detections)
+        frames.append(scores)
+    assert summarise(frames)["median_position_error_px"] <= 2.0
+
+
+def test_the_scale_search_refuses_a_span_out_of_range():
+    from twin.perception.scale_search import detect_at_unknown_scale
+
+    geometry = CogwheelGeometry.from_config(load_scenario("paper-on-device").oems)
+    with pytest.raises(ValueError, match="span must lie in"):
+        detect_at_unknown_scale(np.zeros((64, 64), np.uint16), geometry, 1.65, span=0.6)

@@ -149,7 +149,8 @@ def _parser() -> argparse.ArgumentParser:
     detect.add_argument("--scenario", required=True,
                         help="the scenario whose OEM geometry and optics the image follows")
     detect.add_argument("--calibration", type=Path, default=None,
-                        help="a calibration file whose pixel size to use (default: the scenario's)")
+                        help="a calibration file whose pixel size to use (default: search for "
+                             "the pixel size within 12 %% of the scenario's)")
     return parser
 
 
@@ -571,15 +572,22 @@ def _detect(image_path: Path, scenario_name: str, calibration_path: Path | None)
         print(f"oemtwin: {image_path}: {image.dtype} pixels; expected 8- or 16-bit", file=sys.stderr)
         return EXIT_BAD_INPUT
     bit_depth = 8 if image.dtype == np.uint8 else optics.bit_depth
+    geometry = CogwheelGeometry.from_config(scenario.oems)
     if calibration_path is not None:
         from twin.calibration.file import read_calibration
 
         pixel_size_um = read_calibration(calibration_path)[1].pixel_size_um
-    else:
-        pixel_size_um = central(optics.pixel_size_um)
-    detector = OemDetector(CogwheelGeometry.from_config(scenario.oems), pixel_size_um,
-                           bit_depth=bit_depth)
-    print(json.dumps([d.as_dict() for d in detector.detect(image)], indent=2))
+        detections = OemDetector(geometry, pixel_size_um, bit_depth=bit_depth).detect(image)
+    else:  # an uncalibrated rig: its pixel size is known only roughly
+        from twin.perception.scale_search import detect_at_unknown_scale
+
+        search = detect_at_unknown_scale(image, geometry, central(optics.pixel_size_um),
+                                         bit_depth=bit_depth)
+        detections = search.detections
+        low, high = search.searched_um
+        print(f"oemtwin: no calibration: pixel size {search.pixel_size_um:.4f} um found (searched "
+              f"{low:.3f}-{high:.3f} um)", file=sys.stderr)
+    print(json.dumps([d.as_dict() for d in detections], indent=2))
     return 0
 
 
