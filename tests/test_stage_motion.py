@@ -36,3 +36,17 @@ def test_a_stopped_oem_just_outside_the_field_is_served():
                         (-1e6, -1e6, 1e6, 1e6), 24, 0.05, 0.0)
     assert target is not None
     assert np.isclose(navigable_length_um(path, space.box(target)), 31.0)
+
+
+def test_an_oem_that_waited_too_long_is_served_however_far_the_stage_must_go():
+    # Nine OEMs travel inside the field at full speed; a tenth waits 20 mm away with a short
+    # path. Moving costs the nine's travel (L1 = L - 2 S0 dt < 0), so the paper's planner stays;
+    # with serve_first (stage.max_wait_s exceeded) the stage goes to the tenth all the same.
+    space = OperatingSpace(1500.0, 850.0)
+    busy = [np.array([[x, 0.0], [x, 600.0]]) for x in np.linspace(-1200.0, 1200.0, 9)]
+    far = np.array([[20000.0, 0.0], [20000.0, 300.0]])
+    paths, speeds = [*busy, far], np.full(10, 400.0)
+    args = (np.array([0.0, 0.0]), space, 5000.0, (-1e6, -1e6, 1e6, 1e6), 24, 0.05, 3600.0)
+    assert plan_stage(paths, speeds, *args) is None
+    target = plan_stage(paths, speeds, *args, serve_first=9)
+    assert target is not None and navigable_length_um(far, space.box(target)) > 0

@@ -104,7 +104,8 @@ def plan_stage(paths: list[np.ndarray], max_speeds_um_s: np.ndarray, stage_xy_um
     sum of their speeds): a move costs the length they would have travelled
     meanwhile, twice. With ``serve_first`` (an index into
     ``paths``), only fields that serve that OEM are candidates, and the current
-    position counts as nothing unless it already serves it.
+    position counts as nothing unless it already serves it; the move's cost in the others'
+    travel then never vetoes a field that serves it.
     """
     if not paths:
         return None
@@ -130,6 +131,9 @@ def plan_stage(paths: list[np.ndarray], max_speeds_um_s: np.ndarray, stage_xy_um
             continue
         dt_s = float(np.hypot(*(p - stage_xy_um))) / stage_speed_um_s
         corrected = s.navigable_um - 2.0 * current_speed_um_s * dt_s  # L1
+        if serve_first is not None:
+            # the waiting OEM is served however far: the others' lost travel does not veto it
+            corrected = max(corrected, 1e-6 * s.navigable_um)
         if corrected <= 0:
             continue
         corrected_speed = s.average_speed_um_s * corrected / s.navigable_um
