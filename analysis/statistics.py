@@ -4,6 +4,7 @@ intervals of a mean, and two sweeps compared (difference, its interval, a two-sa
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 from scipy import stats
@@ -53,8 +54,10 @@ def compare_samples(a: list[float], b: list[float]) -> Comparison:
         if std_a == 0 and std_b == 0:
             ci = (difference, difference)
         else:
-            result = stats.ttest_ind(b, a, equal_var=False)
-            interval = result.confidence_interval(CONFIDENCE)
+            with warnings.catch_warnings():  # nearly equal samples: scipy warns, the answer holds
+                warnings.simplefilter("ignore", RuntimeWarning)
+                result = stats.ttest_ind(b, a, equal_var=False)
+                interval = result.confidence_interval(CONFIDENCE)
             ci = (float(interval.low), float(interval.high))
     p_value = u = None
     if a and b:

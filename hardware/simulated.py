@@ -39,6 +39,7 @@ from physics.render import BrightfieldRenderer, Scene
 from physics.target import DotGridTarget
 from physics.world import KinematicWorld, place_discs
 from scenarios.loader import ScenarioError
+from scenarios.map_image import map_image_obstacles
 from scenarios.oem_geometry import CogwheelGeometry
 from scenarios.rig import RigParameters
 from scenarios.schema import Scenario
@@ -399,6 +400,19 @@ class TruthSensor(PoseSensor):
         return self._world.device.obstacles, self._world.device.resolution_um
 
 
+def _given_starts(device: DeviceMap, starts_um: np.ndarray, radius_um: float) -> np.ndarray:
+    """The scenario's OEM starts, each checked to leave the OEM clear of the device's structures;
+    raises ValueError naming the first that does not."""
+    clearance = device.clearance_um()
+    for k, (x, y) in enumerate(starts_um):
+        row, col = int(y / device.resolution_um), int(x / device.resolution_um)
+        inside = 0 <= row < clearance.shape[0] and 0 <= col < clearance.shape[1]
+        if not inside or clearance[row, col] < radius_um:
+            raise ValueError(f"oems.start_um[{k}]: ({x}, {y}) um: the OEM would overlap the "
+                             "device's structures")
+    return starts_um.copy()
+
+
 def _place_oems(device: DeviceMap, count: int, clearance_radius_um: float,
                 keep_out: list[KeepOut], rng: np.random.Generator) -> np.ndarray:
     """OEM start positions, well apart; on a crowded device the spacing shrinks step by step
@@ -447,7 +461,10 @@ class SimulatedRig:
         keep_out = area_keep_outs(scenario, oem.clearance_radius_um * 2, rig.camera_rotation_rad)
         self.device = device = _device_map(scenario, seed, keep_out)
         placement = stream(seed, STREAM_OEM_PLACEMENT)
-        oem_xy = _place_oems(device, oem.count, oem.clearance_radius_um, keep_out, placement)
+        if oem.start_um is not None:
+            oem_xy = _given_starts(device, np.asarray(oem.start_um, float), oem.outer_diameter_um / 2)
+        else:
+            oem_xy = _place_oems(device, oem.count, oem.clearance_radius_um, keep_out, placement)
         theta = placement.uniform(-np.pi, np.pi, oem.count)
         self.world: World
         if scenario.physics == "dep":
@@ -713,6 +730,9 @@ class SimulatedRig:
 
 def _device_map(scenario: Scenario, seed: int, keep_out: list[KeepOut]) -> DeviceMap:
     m = scenario.map
+    drawn = map_image_obstacles(scenario)
+    if drawn is not None:
+        return DeviceMap(drawn, m.resolution_um)
     return generate_device_map(
         width_um=m.width_mm * 1000, height_um=m.height_mm * 1000,
         resolution_um=m.resolution_um, edge_width_um=m.edge_width_um,

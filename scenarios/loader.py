@@ -132,4 +132,7 @@ _ADDED: tuple[tuple[tuple[str, ...], Any], ...] = (
     (("faults",), []),
     (("pathfinding", "planner"), "prm_star"),
     (("pathfinding", "planner_options"), {}),
+    (("map", "image"), None),
+    (("oems", "start_um"), None),
+    (("targets", "positions_um"), None),
 )

@@ -59,6 +59,10 @@ class MapConfig(_Model):
     bar_width_um: tuple[PositiveFloat, PositiveFloat] = (150.0, 400.0)
     bar_length_um: tuple[PositiveFloat, PositiveFloat] = (1000.0, 4000.0)
     blob_diameter_um: tuple[PositiveFloat, PositiveFloat] = (150.0, 700.0)
+    image: str | None = Field(
+        None, description="a drawn device instead of a generated one: an image file (dark = "
+        "obstacle, its top row at the map's top), stretched to width_mm x height_mm; a path is "
+        "relative to the scenario file")
 
     @model_validator(mode="after")
     def _ranges(self) -> MapConfig:
@@ -154,6 +158,8 @@ class OemConfig(MotionLimits):
     aperture_width_um: PositiveFloat = 50.0
     damaged_share: Annotated[float, Field(ge=0, le=1)] = Field(
         0.0, description="share of OEMs with a piece of their rim broken off (drawn from the seed)")
+    start_um: list[tuple[float, float]] | None = Field(
+        None, description="each OEM's start on the device (um), instead of drawn ones")
 
     @property
     def clearance_radius_um(self) -> float:
@@ -164,6 +170,8 @@ class OemConfig(MotionLimits):
 class TargetConfig(_Model):
     count: Annotated[int, Field(ge=0, le=1000)]
     capture_radius_um: PositiveFloat = 40.0
+    positions_um: list[tuple[float, float]] | None = Field(
+        None, description="each target's place on the map (um), instead of drawn ones")
 
 
 class MovingObstacleConfig(MotionLimits):
@@ -452,7 +460,27 @@ class Scenario(_Model):
                 cy + half_h > self.map.height_mm
             ):
                 raise ValueError(f"areas.{name} does not lie inside the map")
+        for key, places, count in (("oems.start_um", self.oems.start_um, self.oems.count),
+                                   ("targets.positions_um", self.targets.positions_um,
+                                    self.targets.count)):
+            if places is None:
+                continue
+            if len(places) != count:
+                raise ValueError(f"{key}: {len(places)} places for {count} (its count)")
+            for x, y in places:
+                if not (0 <= x <= self.map.width_mm * 1000 and 0 <= y <= self.map.height_mm * 1000):
+                    raise ValueError(f"{key}: ({x}, {y}) um lies outside the map")
         return self
+
+    def map_image_path(self) -> Path | None:
+        """The drawn device's image file, resolved against the scenario's folder (None: the
+        device is generated from the seed)."""
+        if self.map.image is None:
+            return None
+        path = Path(self.map.image)
+        if path.is_absolute() or self._source_dir is None:
+            return path
+        return Path(self._source_dir) / path
 
     def calibration_path(self) -> Path | None:
         """The calibration file that the loop uses, resolved against the scenario's folder;

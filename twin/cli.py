@@ -217,11 +217,13 @@ def _main(argv: list[str] | None) -> int:
 
         read_calibration(calibration_path)  # a bad file fails before anything starts
     if args.command in ("run", "sweep"):
+        from scenarios.map_image import map_image_obstacles
         from twin.grid import cell_scenarios
         from twin.planning.registry import scenario_planner
 
         for _cell, cell_scenario in cell_scenarios(scenario, settings):
             scenario_planner(cell_scenario.pathfinding)  # so does a planner that cannot be built
+            map_image_obstacles(cell_scenario)  # and a drawn device that cannot be read
     if args.command == "calibrate":
         return _calibrate(scenario, args.seed, args.out)
     if args.command == "run":

@@ -59,7 +59,7 @@ def prepare(state: LoopState, projector: Projector, labeled_map: LabeledMap, oem
     region = labeled_map.free_region(state.clearance_radius_um, seed_xy_um=oem_xy)
     # Targets well apart (four clearance radii); on a crowded map the gap shrinks, in
     # fixed steps, down to patterns that just do not overlap.
-    for gap in (4.0, 3.0, 2.0):
+    for gap in (4.0, 3.0, 2.0) if sc.targets.positions_um is None else ():
         try:
             targets_xy = labeled_map.sample_free_points(
                 region, sc.targets.count, stream(seed, STREAM_TARGETS), oem_xy,
@@ -68,6 +68,8 @@ def prepare(state: LoopState, projector: Projector, labeled_map: LabeledMap, oem
         except ValueError:
             if gap == 2.0:
                 raise
+    if sc.targets.positions_um is not None:
+        targets_xy = np.asarray(sc.targets.positions_um, float).reshape(-1, 2)
     state.harvest = Harvest(len(oem_xy), targets_xy, dropoff, parking, slots,
                             sc.oems.cargo_capacity, state.clearance_radius_um, state.events)
     mo = sc.moving_obstacles

@@ -1,0 +1,124 @@
+"""A device drawn as an image, with OEMs and targets placed by hand (``[map] image``,
+``oems.start_um``, ``targets.positions_um``): the maps that the deadlock tests need."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+
+
+def oemtwin(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, check=False)
+
+
+WIDTH_MM, HEIGHT_MM, RESOLUTION_UM = 4.0, 2.0, 10.0
+
+
+def corridor_image(path):
+    """A 4 mm x 2 mm device, 400 x 200 px at 10 um a pixel: walls all round and a wall across
+    the middle with one gap (the corridor) between its two halves."""
+    image = np.full((200, 400), 255, np.uint8)
+    image[:10], image[-10:], image[:, :10], image[:, -10:] = 0, 0, 0, 0
+    image[:, 195:205] = 0
+    image[70:130, 195:205] = 255  # the gap: 600 um
+    cv2.imwrite(str(path), image)
+
+
+SCENARIO = f"""
+name = "corridor"
+time_limit_s = 300.0
+
+[map]
+width_mm = {WIDTH_MM}
+height_mm = {HEIGHT_MM}
+resolution_um = {RESOLUTION_UM}
+image = "corridor.png"
+
+[oems]
+count = 2
+max_acceleration_mm_s2 = 0.4
+max_speed_mm_s = 0.4
+max_angular_acceleration_rad_s2 = 4.0
+max_angular_speed_rad_s = 4.0
+start_um = [[600.0, 1000.0], [3400.0, 1000.0]]
+
+[targets]
+count = 2
+positions_um = [[3000.0, 1500.0], [1000.0, 500.0]]
+
+[moving_obstacles]
+count = 0
+max_acceleration_mm_s2 = 0.1
+max_speed_mm_s = 0.1
+max_angular_acceleration_rad_s2 = 0.1
+max_angular_speed_rad_s = 0.1
+
+[stage]
+max_acceleration_mm_s2 = 5.0
+max_speed_mm_s = 5.0
+
+[areas.dropoff]
+center_mm = [3.0, 0.6]
+size_mm = [0.6, 0.6]
+
+[areas.parking]
+center_mm = [1.0, 1.5]
+size_mm = [0.8, 0.6]
+
+[pathfinding]
+roadmap_milestones = 400
+"""
+
+
+def write_scenario(tmp_path, text=SCENARIO):
+    corridor_image(tmp_path / "corridor.png")
+    path = tmp_path / "corridor.toml"
+    path.write_text(text)
+    return path
+
+
+def test_a_drawn_device_with_oems_and_targets_placed_by_hand(tmp_path):
+    scenario = write_scenario(tmp_path)
+    out = tmp_path / "run"
+    result = oemtwin("run", str(scenario), "--out", str(out), "--quiet")
+    assert result.returncode == 0, result.stderr
+    obstacles = cv2.imread(str(out / "map.png"), cv2.IMREAD_UNCHANGED).astype(bool)
+    drawn = cv2.imread(str(tmp_path / "corridor.png"), cv2.IMREAD_GRAYSCALE) < 128
+    assert (obstacles == drawn[::-1]).all()  # the map's row 0 is the image's bottom row
+    rows = np.loadtxt(out / "trajectories.csv", delimiter=",", skiprows=1)
+    first = rows[rows[:, 0] == 0.0]
+    assert first[:, 2:4].tolist() == [[600.0, 1000.0], [3400.0, 1000.0]]
+    description = json.loads((out / "map.json").read_text())
+    assert description["targets_um"] == [[3000.0, 1500.0], [1000.0, 500.0]]
+    record = json.loads((out / "result.json").read_text())
+    # both OEMs cross the middle wall through its gap, each to its target, and park
+    assert record["metrics"]["task_success_rate"] == 100.0, record["oems"]
+    for oem in (0, 1):
+        xs = rows[rows[:, 1] == oem][:, 2]
+        assert xs.min() < 1950 and xs.max() > 2050
+
+
+def test_a_drawn_device_that_cannot_be_used_is_one_line(tmp_path):
+    def refused(text, message, image=True):
+        folder = tmp_path / str(len(list(tmp_path.iterdir())))
+        folder.mkdir()
+        scenario = write_scenario(folder, text)
+        if not image:
+            (folder / "corridor.png").unlink()
+        result = oemtwin("run", str(scenario), "--out", str(folder / "out"), "--quiet")
+        assert result.returncode == 2, result.stderr
+        assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+        assert not (folder / "out").exists()
+
+    refused(SCENARIO, "map.image:", image=False)
+    refused(SCENARIO.replace('image = "corridor.png"', 'image = "corridor.toml"'),
+            "not an image that OpenCV can read")
+    refused(SCENARIO.replace("[3400.0, 1000.0]", "[2000.0, 300.0]"),
+            "oems.start_um[1]: (2000.0, 300.0) um: the OEM would overlap")
+    refused(SCENARIO.replace("start_um = [[600.0, 1000.0], [3400.0, 1000.0]]",
+                             "start_um = [[600.0, 1000.0]]"), "oems.start_um: 1 places for 2")
+    refused(SCENARIO.replace("[1000.0, 500.0]]", "[9000.0, 500.0]]"),
+            "targets.positions_um: (9000.0, 500.0) um lies outside the map")
