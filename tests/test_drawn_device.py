@@ -122,3 +122,40 @@ def test_a_drawn_device_that_cannot_be_used_is_one_line(tmp_path):
                              "start_um = [[600.0, 1000.0]]"), "oems.start_um: 1 places for 2")
     refused(SCENARIO.replace("[1000.0, 500.0]]", "[9000.0, 500.0]]"),
             "targets.positions_um: (9000.0, 500.0) um lies outside the map")
+
+
+def one_oem_corridor(tmp_path):
+    """Two OEMs must both go through a corridor 320 um wide (an OEM and its pattern need 250)
+    in a wall 1.6 mm thick: collect on each side, drop off on the right, park on the left."""
+    image = np.full((200, 400), 255, np.uint8)
+    image[:10], image[-10:], image[:, :10], image[:, -10:] = 0, 0, 0, 0
+    image[:, 120:280] = 0
+    image[84:116, 120:280] = 255
+    cv2.imwrite(str(tmp_path / "corridor.png"), image)
+    text = (SCENARIO.replace("time_limit_s = 300.0", "time_limit_s = 600.0")
+            .replace("positions_um = [[3000.0, 1500.0], [1000.0, 500.0]]",
+                     "positions_um = [[3400.0, 1600.0], [600.0, 400.0]]")
+            .replace("center_mm = [3.0, 0.6]", "center_mm = [3.4, 0.5]")
+            .replace("center_mm = [1.0, 1.5]", "center_mm = [0.6, 1.5]"))
+    path = tmp_path / "corridor.toml"
+    path.write_text(text)
+    return path
+
+
+def test_in_a_one_oem_corridor_the_paper_s_planner_deadlocks_and_prioritized_planning_finishes(
+        tmp_path):
+    scenario = one_oem_corridor(tmp_path)
+    outcomes = {}
+    for planner in ("prm_star", "prioritized"):
+        out = tmp_path / planner
+        result = oemtwin("run", str(scenario), "--planner", planner, "--out", str(out), "--quiet")
+        assert result.returncode == 0, result.stderr
+        outcomes[planner] = json.loads((out / "result.json").read_text())
+    # The paper's planner plans each OEM alone, around the other where it stands: the OEM
+    # behind waits for a path that the one ahead blocks, and is failed after the stall timeout.
+    paper = outcomes["prm_star"]
+    assert [o["failure_cause"] for o in paper["oems"]].count("unreachable_destination") == 1
+    assert paper["metrics"]["time_s"] > 240  # the stall timeout passed first
+    together = outcomes["prioritized"]
+    assert together["metrics"]["task_success_rate"] == 100.0
+    assert together["metrics"]["time_s"] < 0.25 * paper["metrics"]["time_s"]
