@@ -53,13 +53,15 @@ class LocalProcesses:
     def run(self, tasks: list[Keyed], record_dirs: dict[Any, Path]) -> Iterator[tuple[Any, RunOutcome]]:
         pool = ThreadPoolExecutor(max_workers=max(1, min(self.jobs, len(tasks))),
                                   thread_name_prefix="sweep-run")
+        futures = {pool.submit(run_in_fresh_process, task): key for key, task in tasks}
         try:
-            futures = {pool.submit(run_in_fresh_process, task): key for key, task in tasks}
             for future in as_completed(futures):
                 yield futures[future], future.result()
-        finally:
+        except BaseException:  # an interrupted sweep, or one whose caller stopped reading
             pool.shutdown(wait=False, cancel_futures=True)
-            kill_running()  # only runs still under way: an interrupted or abandoned sweep
+            kill_running()
+            raise
+        pool.shutdown(wait=True)
 
     def close(self) -> None:
         pass
