@@ -46,7 +46,6 @@ class RunOutcome:
     files: dict[str, bytes] = field(default_factory=dict)
     error: str | None = None  # one line; None when the run finished
     detail: str = ""  # the traceback or the process's last words
-    wall_s: float = 0.0
     written: bool = False  # the record is in place already (written where the run ran)
 
     @property
@@ -57,17 +56,16 @@ class RunOutcome:
 def _run_here(task: RunTask) -> RunOutcome:
     from twin.run import run_scenario
 
-    started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="oemtwin-run-") as temporary:
         out = Path(temporary) / "record"
         try:
             run_scenario(task.scenario, task.seed, out)
         except Exception as exc:  # noqa: BLE001 -- whatever a run raises is its outcome
             return RunOutcome(task.seed, error=f"{type(exc).__name__}: {exc}".splitlines()[0],
-                              detail=traceback.format_exc(), wall_s=time.perf_counter() - started)
+                              detail=traceback.format_exc())
         files = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
                  if p.is_file()}
-    return RunOutcome(task.seed, files=files, wall_s=time.perf_counter() - started)
+    return RunOutcome(task.seed, files=files)
 
 
 def _exit_with_parent() -> None:
@@ -95,7 +93,6 @@ def main() -> int:
 def run_in_fresh_process(task: RunTask) -> RunOutcome:
     """Run ``task`` in a new interpreter; a run that raises or a process that dies is an
     outcome with ``error`` set, never an exception."""
-    started = time.perf_counter()
     process = subprocess.Popen([sys.executable, "-c", _CHILD], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     with _live_lock:
@@ -116,8 +113,7 @@ def run_in_fresh_process(task: RunTask) -> RunOutcome:
     how = (f"killed by {signal.Signals(-code).name}" if code < 0 and -code in signal.valid_signals()
            else f"exited with status {code}")
     last = stderr.decode("utf-8", "replace").strip().splitlines()[-20:]
-    return RunOutcome(task.seed, error=f"the run's process {how}", detail="\n".join(last),
-                      wall_s=time.perf_counter() - started)
+    return RunOutcome(task.seed, error=f"the run's process {how}", detail="\n".join(last))
 
 
 def kill_running() -> None:

@@ -26,7 +26,6 @@ class ScaleSearch:
     pixel_size_um: float  # the pixel size at which the detections were made
     detections: list[Detection]
     searched_um: tuple[float, float]  # the range of pixel sizes tried
-    tried: int  # detector passes
 
 
 def _quality(detections: list[Detection]) -> tuple[int, float]:
@@ -59,4 +58,4 @@ def detect_at_unknown_scale(image: np.ndarray, geometry: CogwheelGeometry, guess
         fine_steps = int(round(FINE_SPAN / FINE_STEP))
         fine = [best * (1 + FINE_STEP * k) for k in range(-fine_steps, fine_steps + 1)]
         best = max(fine, key=lambda p: (attempt(p), -abs(p - best)))
-    return ScaleSearch(best, results[round(best, 9)], (coarse[0], coarse[-1]), len(results))
+    return ScaleSearch(best, results[round(best, 9)], (coarse[0], coarse[-1]))
