@@ -11,7 +11,8 @@
     oemtwin calibrate --rig RIG [--yes] [--out calibration.json]
     oemtwin snap SCENARIO [--seed N] [--time T] --out DIR
     oemtwin dataset SCENARIO --frames N [--time T] [--first-seed S] --out DIR
-    oemtwin detect IMAGE --scenario SCENARIO [--calibration FILE]
+                           [--format tiff16|png8] [--labels coco|yolo|yolo-pose] [--val-share F]
+    oemtwin detect IMAGE | DATASET_DIR --scenario SCENARIO [--calibration FILE] [--out FILE]
     oemtwin check-rig RIG [--stage-step-um S]
     oemtwin planners list | check PLANNER | bench --planner P ... --out DIR  (twin/planners_command.py)
 
@@ -32,7 +33,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from scenarios import Scenario, ScenarioError, load_scenario
-from scenarios.schema import CALIBRATION_SOURCES, central
+from scenarios.schema import CALIBRATION_SOURCES
 
 EXIT_BAD_INPUT = 2
 # check-rig and calibrate have no loop to keep in time: a frame may take this long (the twin's
@@ -111,12 +112,22 @@ def _parser() -> argparse.ArgumentParser:
     snap.add_argument("--seed", type=int, default=0)
     snap.add_argument("--time", type=float, default=0.0, help="simulated seconds (default 0)")
     snap.add_argument("--out", type=Path, required=True)
-    data = sub.add_parser("dataset", help="export labelled synthetic frames (COCO annotations)")
+    data = sub.add_parser("dataset", help="export labelled synthetic frames (COCO annotations; "
+                          "with --labels yolo|yolo-pose also the Ultralytics YOLO layout)")
     data.add_argument("scenario")
     data.add_argument("--frames", type=int, required=True)
     data.add_argument("--time", type=float, default=0.0, help="simulated seconds into each run")
     data.add_argument("--first-seed", type=int, default=0)
     data.add_argument("--out", type=Path, required=True)
+    data.add_argument("--format", dest="image_format", choices=("tiff16", "png8"), default=None,
+                      help="image files: the camera's 16-bit TIFF (default with COCO labels) or "
+                      "8-bit PNG, round(255 v / (2^bits - 1)) (default with YOLO labels)")
+    data.add_argument("--labels", choices=("coco", "yolo", "yolo-pose"), default="coco",
+                      help="yolo: also Ultralytics segment labels; yolo-pose: OEM boxes with "
+                      "centre and aperture keypoints (default coco only)")
+    data.add_argument("--val-share", type=float, default=0.2,
+                      help="with YOLO labels: the share of seeds in the validation split "
+                      "(default 0.2, every fifth)")
     check = sub.add_parser("check-rig", help="open each device of a rig file and run the checks "
                            "that are safe with a sample (the field stays off); prints a table")
     check.add_argument("rig", type=Path)
@@ -144,13 +155,17 @@ def _parser() -> argparse.ArgumentParser:
     video.add_argument("--camera", action="store_true",
                        help="beside the map, the camera's frames: the run re-run on the twin from "
                             "its record (scenario.json and seed), checked against its trajectories")
-    detect = sub.add_parser("detect", help="find OEMs in a brightfield image; prints JSON")
-    detect.add_argument("image", type=Path)
+    detect = sub.add_parser("detect", help="find OEMs in a brightfield image (prints JSON), or "
+                            "in every image of a data set (prints COCO AP and AR)")
+    detect.add_argument("path", type=Path, help="an image, or a directory with annotations.json")
     detect.add_argument("--scenario", required=True,
                         help="the scenario whose OEM geometry and optics the image follows")
     detect.add_argument("--calibration", type=Path, default=None,
                         help="a calibration file whose pixel size to use (default: search for "
-                             "the pixel size within 12 %% of the scenario's)")
+                             "the pixel size within 12 %% of the scenario's, in every frame)")
+    detect.add_argument("--out", type=Path, default=None,
+                        help="with a data set: the COCO results file (default "
+                             "DATASET_DIR/detections.json)")
     return parser
 
 
@@ -186,7 +201,9 @@ def _main(argv: list[str] | None) -> int:
     if args.command in ("plot", "video"):
         return _draw(args)
     if args.command == "detect":
-        return _detect(args.image, args.scenario, args.calibration)
+        from twin import detect_command
+
+        return detect_command.run(args.path, args.scenario, args.calibration, args.out)
     if args.command == "check-rig":
         _positive("--stage-step-um", args.stage_step_um)
         return _check_rig(args.rig, args.stage_step_um)
@@ -291,7 +308,18 @@ def _main(argv: list[str] | None) -> int:
                 print(f"oemtwin: --first-seed must not be negative (got {args.first_seed})",
                       file=sys.stderr)
                 return EXIT_BAD_INPUT
-            counts = snapshot.dataset(scenario, args.frames, args.out, args.time, args.first_seed)
+            if not 0 <= args.val_share < 1:
+                print(f"oemtwin: --val-share must lie in [0, 1) (got {args.val_share})",
+                      file=sys.stderr)
+                return EXIT_BAD_INPUT
+            from twin import dataset
+
+            # YOLO trainers read 8-bit images: OpenCV's default read of a 16-bit TIFF keeps
+            # only its high byte
+            image_format: dataset.ImageFormat = (
+                args.image_format or ("tiff16" if args.labels == "coco" else "png8"))
+            counts = dataset.dataset(scenario, args.frames, args.out, args.time, args.first_seed,
+                                     image_format, args.labels, args.val_share)
             print(f"oemtwin: {counts['images']} frames, {counts['annotations']} annotations "
                   f"-> {args.out}", file=sys.stderr)
         return 0
@@ -541,55 +569,6 @@ def _calibrate(scenario: Scenario, seed: int, out: Path) -> int:
     print(json.dumps({"quality": content["quality"],
                       "errors_against_rig_truth": {k: round(v, 6) for k, v in errors.items()}},
                      indent=2, sort_keys=True))
-    return 0
-
-
-def _detect(image_path: Path, scenario_name: str, calibration_path: Path | None) -> int:
-    """``oemtwin detect``: one JSON object per OEM found, best match first."""
-    scenario = load_scenario(scenario_name)
-    import cv2
-    import numpy as np
-
-    from scenarios.oem_geometry import CogwheelGeometry
-    from twin.perception.detection import OemDetector
-
-    if not image_path.is_file():
-        print(f"oemtwin: {image_path}: no such image file", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    image = cv2.imread(str(image_path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        print(f"oemtwin: {image_path}: not an image that OpenCV can read", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    optics = scenario.optics
-    expected = (optics.sensor_height_px, optics.sensor_width_px)
-    if image.ndim != 2:
-        print(f"oemtwin: {image_path}: a {image.shape[2]}-channel image; the detector needs a "
-              "single-channel brightfield frame", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    if image.shape != expected:
-        print(f"oemtwin: {image_path}: {image.shape[1]} x {image.shape[0]} px, but scenario "
-              f"{scenario.name!r} has a {expected[1]} x {expected[0]} px camera", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    if image.dtype not in (np.uint8, np.uint16):
-        print(f"oemtwin: {image_path}: {image.dtype} pixels; expected 8- or 16-bit", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    bit_depth = 8 if image.dtype == np.uint8 else optics.bit_depth
-    geometry = CogwheelGeometry.from_config(scenario.oems)
-    if calibration_path is not None:
-        from twin.calibration.file import read_calibration
-
-        pixel_size_um = read_calibration(calibration_path)[1].pixel_size_um
-        detections = OemDetector(geometry, pixel_size_um, bit_depth=bit_depth).detect(image)
-    else:  # an uncalibrated rig: its pixel size is known only roughly
-        from twin.perception.scale_search import detect_at_unknown_scale
-
-        search = detect_at_unknown_scale(image, geometry, central(optics.pixel_size_um),
-                                         bit_depth=bit_depth)
-        detections = search.detections
-        low, high = search.searched_um
-        print(f"oemtwin: no calibration: pixel size {search.pixel_size_um:.4f} um found (searched "
-              f"{low:.3f}-{high:.3f} um)", file=sys.stderr)
-    print(json.dumps([d.as_dict() for d in detections], indent=2))
     return 0
 
 
