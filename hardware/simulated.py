@@ -620,8 +620,9 @@ class SimulatedRig:
 
         ``theta_rad`` of an OEM is its aperture's direction in the image (u, v axes),
         ``aperture_px`` the point of its rim on that direction, ``outline_px`` its outer rim
-        (teeth included); debris and cells come as outline polygons in pixels. Pixel
-        centres are integers (the frame spans -0.5 to width - 0.5).
+        (teeth included). ``oems`` are the OEMs whose centre is in view, ``oems_cut_by_frame``
+        those of which only part of the rim is. Debris and cells come as outline polygons in
+        pixels. Pixel centres are integers (the frame spans -0.5 to width - 0.5).
         """
         self.world.advance_to(self._clock_s())
         o = self.optics
@@ -633,19 +634,25 @@ class SimulatedRig:
         ahead_px = cam.device_to_pixel(ahead, axis)
         rim_um = self.oem_geometry.outer_outline_um()
         rim_reach_um = self.oem_geometry.outer_diameter_um / 2
-        oems = []
-        for k in (int(v) for v in np.flatnonzero(cam.sees(xy, axis))):
-            d = ahead_px[k] - centre_px[k]
+        centre_seen = cam.sees(xy, axis)
+        oems: list[dict[str, Any]] = []
+        cut: list[dict[str, Any]] = []
+        for k in range(len(xy)):
             c, s_ = np.cos(theta[k]), np.sin(theta[k])
-            outline = cam.device_to_pixel(rim_um @ np.array([[c, s_], [-s_, c]]) + xy[k], axis)
+            rim_k_um = rim_um @ np.array([[c, s_], [-s_, c]]) + xy[k]
+            if not centre_seen[k] and not cam.sees(rim_k_um, axis).any():
+                continue
+            d = ahead_px[k] - centre_px[k]
+            outline = cam.device_to_pixel(rim_k_um, axis)
             aperture = cam.device_to_pixel(xy[k] + rim_reach_um * np.array([[c, s_]]), axis)[0]
-            oems.append({"id": int(k), "x_px": round(float(centre_px[k, 0]), 3),
-                         "y_px": round(float(centre_px[k, 1]), 3),
-                         "theta_rad": round(float(np.arctan2(d[1], d[0])), 5),
-                         "x_um": round(float(xy[k, 0]), 3), "y_um": round(float(xy[k, 1]), 3),
-                         "damaged": bool(self.oem_damage[k, 1] > 0),
-                         "aperture_px": [round(float(aperture[0]), 3), round(float(aperture[1]), 3)],
-                         "outline_px": [[round(float(u), 2), round(float(v), 2)] for u, v in outline]})
+            (oems if centre_seen[k] else cut).append({
+                "id": k, "x_px": round(float(centre_px[k, 0]), 3),
+                "y_px": round(float(centre_px[k, 1]), 3),
+                "theta_rad": round(float(np.arctan2(d[1], d[0])), 5),
+                "x_um": round(float(xy[k, 0]), 3), "y_um": round(float(xy[k, 1]), 3),
+                "damaged": bool(self.oem_damage[k, 1] > 0),
+                "aperture_px": [round(float(aperture[0]), 3), round(float(aperture[1]), 3)],
+                "outline_px": [[round(float(u), 2), round(float(v), 2)] for u, v in outline]})
         debris: list[dict[str, Any]] = []
         cells: list[dict[str, Any]] = []
         scene = self.camera.scene()
@@ -678,6 +685,7 @@ class SimulatedRig:
                               "k1": o.projector.k1},
             },
             "oems": oems,
+            "oems_cut_by_frame": cut,
             "debris": debris,
             "cells": cells,
         }

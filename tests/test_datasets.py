@@ -260,3 +260,23 @@ def test_the_same_seeds_give_the_same_bytes_in_any_process(tmp_path, datasets):
     for name in names:
         if name != "data.yaml":  # names its own absolute root
             assert (first / name).read_bytes() == (out / name).read_bytes(), name
+
+
+def test_an_oem_cut_by_the_frame_is_labelled_with_its_visible_part(tmp_path):
+    """The corridor's second OEM sits 43 px beyond the frame's right edge, its rim inside."""
+    from tests.test_drawn_device import write_scenario
+
+    out = tmp_path / "cut"
+    result = oemtwin("dataset", str(write_scenario(tmp_path)), "--frames", "1", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    coco = _coco(out / "annotations.json")
+    width = coco.dataset["images"][0]["width"]
+    oems = coco.loadAnns(coco.getAnnIds(catIds=[1]))
+    assert sorted(a["centre_in_frame"] for a in oems) == [False, True]
+    whole, cut = sorted(oems, key=lambda a: a["centre_in_frame"], reverse=True)
+    assert cut["x_px"] > width and cut["keypoints"][:3] == [0, 0, 0] and cut["num_keypoints"] <= 1
+    assert 0 < cut["area"] < 0.3 * whole["area"]
+    x, _, w, _ = cut["bbox"]
+    assert x >= width - 60 and x + w == pytest.approx(width)
+    mask = coco.annToMask(cut)
+    assert mask.sum() == pytest.approx(cut["area"], rel=0.05) and mask[:, : width - 60].sum() == 0

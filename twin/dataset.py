@@ -161,7 +161,8 @@ def dataset(scenario: Scenario, frames: int, out_dir: Path, time_s: float = 0.0,
                  "pixel_size_um": truth["optics"]["pixel_size_um"]}
         images.append(entry | ({"split": split} if yolo else {}))
         label_lines: list[str] = []
-        for oem in truth["oems"]:
+        seen = [(oem, True) for oem in truth["oems"]]
+        for oem, centre_in_frame in seen + [(oem, False) for oem in truth["oems_cut_by_frame"]]:
             region = visible_region(oem["outline_px"], width, height)
             if region is None:
                 continue
@@ -171,7 +172,8 @@ def dataset(scenario: Scenario, frames: int, out_dir: Path, time_s: float = 0.0,
                 "segmentation": region.polygons, "area": region.area_px2, "bbox": region.bbox,
                 "iscrowd": 0, "keypoints": keypoints, "num_keypoints": sum(keypoints[2::3]) // 2,
                 "oem_id": oem["id"], "x_px": oem["x_px"], "y_px": oem["y_px"],
-                "theta_rad": oem["theta_rad"], "damaged": oem["damaged"]})
+                "theta_rad": oem["theta_rad"], "damaged": oem["damaged"],
+                "centre_in_frame": centre_in_frame})
             if labels == "yolo":
                 label_lines.append(_yolo_segment(1, region, width, height))
             elif labels == "yolo-pose":
