@@ -42,6 +42,9 @@ class StagePlanning:
         self.settle_timeout_s = state.scenario.realtime.stage_settle_timeout_s
         self.on_move: Callable[[np.ndarray], None] | None = None  # called as a move starts
         self.surveys = Surveys(state, scheduler, projector, self.settle_move)
+        # stage.max_wait_s: the OEM served first, when its service began, and its task's
+        # (phase, collected, released) then; it is held in the field until that changes
+        self._serving: tuple[int, float, tuple[object, ...]] | None = None
 
     def settle_move(self, axis_um: np.ndarray) -> Generator[Any, Any, float]:
         """Move the optical axis to ``axis_um`` (map) and wait until the stage has settled;
@@ -95,7 +98,7 @@ class StagePlanning:
         """A snapshot of what the plan reads, and the plan (a function of the snapshot only)."""
         state = self.state
         sc = state.scenario
-        paths, path_speeds, waits = [], [], []
+        paths, path_speeds, waits, oems = [], [], [], []
         now = self.scheduler.now_s()
         for i, task in enumerate(state.harvest.tasks):
             path = state.movers.path_of(i) if task.active else None
@@ -103,18 +106,44 @@ class StagePlanning:
                 paths.append(path)
                 path_speeds.append(speeds[i])
                 waits.append(now - state.last_inside_s[i])
-        serve_first = None
-        if sc.stage.max_wait_s > 0 and waits and max(waits) > sc.stage.max_wait_s:
-            serve_first = int(np.argmax(waits))
+                oems.append(i)
+        serve_first = self._serve_first(oems, waits, now)
         stage_xy = state.stage_xy.copy()
         moving_speed = float(np.hypot(*state.movers.vel[: state.movers.n_oems].T).sum())
 
         def plan() -> np.ndarray | None:
             return plan_stage(paths, np.asarray(path_speeds), stage_xy, state.space,
                               sc.stage.max_speed_mm_s * 1e3, state.reach_um,
-                              sc.stage.candidate_count, sc.stage.min_gain, moving_speed, serve_first)
+                              sc.stage.candidate_count, sc.stage.min_gain, moving_speed, serve_first,
+                              hold=serve_first is not None)
 
         return plan
+
+    def _serve_first(self, oems: list[int], waits: list[float], now_s: float) -> int | None:
+        """stage.max_wait_s: the index (into ``oems``) of the OEM to serve first, or None.
+
+        An OEM that waited longer than max_wait_s outside the field is served, and held in
+        the field until its task advances (a new phase, a target collected or released) or
+        for max_wait_s again, so that one OEM cannot starve the others in turn.
+        """
+        max_wait_s = self.state.scenario.stage.max_wait_s
+        if max_wait_s <= 0:
+            return None
+        tasks = self.state.harvest.tasks
+
+        def progress(i: int) -> tuple[object, ...]:
+            return tasks[i].phase, tasks[i].collected, tasks[i].released
+
+        if self._serving is not None:
+            i, since_s, then = self._serving
+            if i in oems and progress(i) == then and now_s - since_s < max_wait_s:
+                return oems.index(i)
+            self._serving = None
+        if waits and max(waits) > max_wait_s:
+            k = int(np.argmax(waits))
+            self._serving = (oems[k], now_s, progress(oems[k]))
+            return k
+        return None
 
     def _move(self, target: np.ndarray) -> Generator[Any, Any, None]:
         """Field off, patterns off, move, settle; then the new field, field on."""

@@ -94,7 +94,7 @@ def candidate_positions(paths: list[np.ndarray], space: OperatingSpace, count: i
 def plan_stage(paths: list[np.ndarray], max_speeds_um_s: np.ndarray, stage_xy_um: np.ndarray,
                space: OperatingSpace, stage_speed_um_s: float, limits_um: tuple[float, ...],
                candidate_count: int, min_gain: float, current_speed_um_s: float,
-               serve_first: int | None = None) -> np.ndarray | None:
+               serve_first: int | None = None, hold: bool = False) -> np.ndarray | None:
     """The stage position to move to, or None to stay (III-G).
 
     A candidate wins on corrected average speed S1 = L1 / max_i(n_i/s+_i) first;
@@ -105,16 +105,18 @@ def plan_stage(paths: list[np.ndarray], max_speeds_um_s: np.ndarray, stage_xy_um
     meanwhile, twice. With ``serve_first`` (an index into
     ``paths``), only fields that serve that OEM are candidates, and the current
     position counts as nothing unless it already serves it; the move's cost in the others'
-    travel then never vetoes a field that serves it.
+    travel then never vetoes a field that serves it. With ``hold`` as well, a field that
+    serves it is left only for another that serves it too.
     """
     if not paths:
         return None
     current = score(paths, max_speeds_um_s, space.box(stage_xy_um))
+    must_move = False
     if serve_first is not None:
-        if navigable_length_um(paths[serve_first], space.box(stage_xy_um)) > 0:
+        if navigable_length_um(paths[serve_first], space.box(stage_xy_um)) <= 0:
+            current, must_move = StageScore(0.0, 0.0), True
+        elif not hold:
             serve_first = None
-        else:
-            current = StageScore(0.0, 0.0)
     if serve_first is None:
         candidates = candidate_positions(paths, space, candidate_count)
     else:
@@ -131,7 +133,7 @@ def plan_stage(paths: list[np.ndarray], max_speeds_um_s: np.ndarray, stage_xy_um
             continue
         dt_s = float(np.hypot(*(p - stage_xy_um))) / stage_speed_um_s
         corrected = s.navigable_um - 2.0 * current_speed_um_s * dt_s  # L1
-        if serve_first is not None:
+        if must_move:
             # the waiting OEM is served however far: the others' lost travel does not veto it
             corrected = max(corrected, 1e-6 * s.navigable_um)
         if corrected <= 0:
