@@ -135,4 +135,6 @@ _ADDED: tuple[tuple[tuple[str, ...], Any], ...] = (
     (("map", "image"), None),
     (("oems", "start_um"), None),
     (("targets", "positions_um"), None),
+    (("vision", "redetect"), False),
+    (("areas", "parking", "order"), "nearest"),
 )

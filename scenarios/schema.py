@@ -220,6 +220,9 @@ class Area(_Model):
 
 class ParkingArea(Area):
     slot_spacing_um: PositiveFloat = 700.0
+    order: Literal["nearest", "keep_open"] = Field(
+        "nearest", description="which free slot an OEM parks in: the nearest (the paper's), or "
+        "the nearest whose filling leaves every other free slot reachable")
 
 
 class AreasConfig(_Model):
@@ -323,6 +326,9 @@ class VisionConfig(_Model):
         20.0, description="around a detected OEM the labeled map stays free (not an obstacle to itself)")
     overexposed_share: Annotated[float, Field(gt=0, le=1)] = Field(
         0.05, description="a lost OEM whose surroundings are this saturated is non-observable")
+    redetect: bool = Field(
+        False, description="before an OEM that the detector missed counts as unseen, search "
+        "around its last pose with its template (track-guided re-detection; off: the paper's)")
 
 
 class CalibrationTargetConfig(_Model):

@@ -162,3 +162,29 @@ def test_the_scale_search_refuses_a_span_out_of_range():
     geometry = CogwheelGeometry.from_config(load_scenario("paper-on-device").oems)
     with pytest.raises(ValueError, match="span must lie in"):
         detect_at_unknown_scale(np.zeros((64, 64), np.uint16), geometry, 1.65, span=0.6)
+
+
+def test_search_near_finds_an_oem_whose_blob_merged_with_an_edge_band():
+    """Track-guided re-detection: a dark band drawn against an OEM's rim merges their blobs
+    and the full-frame detector loses the OEM; a search around a prediction 25 px off
+    finds it, at its true pose, and finds nothing where there is no OEM."""
+    rig = SimulatedRig(load_scenario("paper-on-device"), 7100, clock_s=lambda: 0.0)
+    detector, radius_px = detector_for(rig), gate_px(rig)
+    image = rig.camera.snap().image.copy()
+    truth = rig.frame_truth()["oems"]
+    x, y = truth[0]["x_px"], truth[0]["y_px"]
+    r = int(radius_px)
+    body_level = int(np.percentile(image[int(y) - r:int(y) + r, int(x) - r:int(x) + r], 10))
+    image[:, int(x + 0.98 * radius_px):int(x + 3 * radius_px)] = body_level  # the band
+    found = detector.detect(image)
+    assert all(np.hypot(d.x_px - x, d.y_px - y) > radius_px for d in found)  # lost
+    others = np.array([[d.x_px, d.y_px] for d in found])
+    near = detector.search_near(image, x + 20, y - 15, 2 * radius_px, others)
+    assert near is not None
+    assert np.hypot(near.x_px - x, near.y_px - y) <= 2.0
+    assert abs(np.angle(np.exp(1j * (near.theta_rad - truth[0]["theta_rad"])))) <= np.radians(5)
+    # avoiding the OEM itself, or searching empty background, finds nothing
+    assert detector.search_near(image, x, y, 2 * radius_px, np.array([[x, y]])) is None
+    empty = (x - 6 * radius_px, y) if x > 8 * radius_px else (x + 6 * radius_px, y)
+    assert all(np.hypot(t["x_px"] - empty[0], t["y_px"] - empty[1]) > 4 * radius_px for t in truth)
+    assert detector.search_near(image, *empty, 2 * radius_px) is None

@@ -159,3 +159,46 @@ def test_in_a_one_oem_corridor_the_paper_s_planner_deadlocks_and_prioritized_pla
     together = outcomes["prioritized"]
     assert together["metrics"]["task_success_rate"] == 100.0
     assert together["metrics"]["time_s"] < 0.25 * paper["metrics"]["time_s"]
+
+
+def parking_pocket(tmp_path):
+    """A parking pocket one OEM wide (320 um) and 980 um deep above an open hall, two slots
+    in it one behind the other; two OEMs without targets park from the hall, the first
+    nearer to the pocket."""
+    image = np.full((200, 400), 255, np.uint8)
+    image[:10], image[-10:], image[:, :10], image[:, -10:] = 0, 0, 0, 0
+    image[:100, :184] = 0  # image row 0 is the map's top: the pocket spans y 1000-1990 um
+    image[:100, 216:] = 0
+    cv2.imwrite(str(tmp_path / "corridor.png"), image)
+    text = (SCENARIO.replace("time_limit_s = 300.0", "time_limit_s = 400.0")
+            .replace("start_um = [[600.0, 1000.0], [3400.0, 1000.0]]",
+                     "start_um = [[1500.0, 600.0], [3300.0, 400.0]]")
+            .replace("[targets]\ncount = 2\npositions_um = [[3000.0, 1500.0], [1000.0, 500.0]]",
+                     "[targets]\ncount = 0")
+            .replace("center_mm = [3.0, 0.6]", "center_mm = [0.6, 0.5]")
+            .replace("[areas.parking]\ncenter_mm = [1.0, 1.5]\nsize_mm = [0.8, 0.6]",
+                     "[areas.parking]\ncenter_mm = [2.0, 1.5]\nsize_mm = [0.32, 0.98]\n"
+                     "slot_spacing_um = 400.0"))
+    path = tmp_path / "corridor.toml"
+    path.write_text(text)
+    return path
+
+
+def test_in_a_parking_pocket_the_nearest_slot_walls_in_the_other_and_keep_open_does_not(
+        tmp_path):
+    scenario = parking_pocket(tmp_path)
+    outcomes = {}
+    for order in ("nearest", "keep_open"):
+        out = tmp_path / order
+        result = oemtwin("run", str(scenario), "--set", f"areas.parking.order={order!r}",
+                         "--out", str(out), "--quiet")
+        assert result.returncode == 0, result.stderr
+        events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+        parked = {e["oem"]: e["slot"] for e in events if e["event"] == "parked"}
+        outcomes[order] = (json.loads((out / "result.json").read_text()), parked)
+    # nearest first: the first OEM takes the pocket's mouth and walls in the deep slot
+    paper, parked = outcomes["nearest"]
+    assert parked == {0: 0} and paper["oems"][1]["outcome"] == "failure"
+    together, parked = outcomes["keep_open"]
+    assert together["metrics"]["task_success_rate"] == 100.0
+    assert parked == {0: 1, 1: 0}  # the first OEM goes deep, the second parks behind it

@@ -27,6 +27,7 @@ collected becomes free for the others.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -154,6 +155,8 @@ class Harvest:
         self.cargo_capacity = cargo_capacity
         self.clearance_radius_um = clearance_radius_um
         self.events = events
+        # (free slots, slots given, OEM position) -> the slot to give; None: the nearest
+        self.slot_chooser: Callable[[np.ndarray, np.ndarray, np.ndarray], int] | None = None
 
     def send_to_target(self, oem: int, target: int, now_s: float) -> None:
         task = self.tasks[oem]
@@ -171,7 +174,8 @@ class Harvest:
         task.new_destination(inner.nearest_point(xy_um), now_s)
 
     def send_to_parking(self, oem: int, xy_um: np.ndarray, now_s: float) -> None:
-        """The nearest free slot; with none free, the nearest point of the parking area."""
+        """The nearest free slot (or the ``slot_chooser``'s); with none free, the nearest
+        point of the parking area."""
         task = self.tasks[oem]
         task.phase = Phase.TO_PARKING
         task.target = -1
@@ -179,7 +183,10 @@ class Harvest:
         if len(free) == 0:
             slot_xy = self.parking.shrunk(self.clearance_radius_um).nearest_point(xy_um)
         else:
-            slot = int(free[np.argmin(np.linalg.norm(self.slots[free] - xy_um, axis=1))])
+            if self.slot_chooser is not None:
+                slot = self.slot_chooser(free, np.flatnonzero(self.slot_taken), np.asarray(xy_um))
+            else:
+                slot = int(free[np.argmin(np.linalg.norm(self.slots[free] - xy_um, axis=1))])
             self.slot_taken[slot] = True
             task.slot = slot
             slot_xy = self.slots[slot]

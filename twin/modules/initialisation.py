@@ -19,6 +19,7 @@ from twin.interlock import Fault
 from twin.mapping import LabeledMap
 from twin.perception.pipeline import VisionPerception
 from twin.planning.assignment import assign_targets
+from twin.planning.parking import keep_open_chooser
 from twin.planning.planner import Discs, PlanningWorld, path_length_um, plan_one
 from twin.planning.registry import scenario_planner
 from twin.planning.stage_motion import OperatingSpace
@@ -72,6 +73,10 @@ def prepare(state: LoopState, projector: Projector, labeled_map: LabeledMap, oem
         targets_xy = np.asarray(sc.targets.positions_um, float).reshape(-1, 2)
     state.harvest = Harvest(len(oem_xy), targets_xy, dropoff, parking, slots,
                             sc.oems.cargo_capacity, state.clearance_radius_um, state.events)
+    if sc.areas.parking.order == "keep_open":
+        state.harvest.slot_chooser = keep_open_chooser(
+            lambda: state.map.clearance_um, state.map.resolution_um, state.clearance_radius_um,
+            slots)
     mo = sc.moving_obstacles
     rng = stream(seed, STREAM_OBSTACLES)
     is_cell = rng.uniform(size=mo.count) < mo.cell_fraction

@@ -142,6 +142,7 @@ class VisionPerceptionModule:
                 xy[track] = observation.xy_um[detection]
                 theta[track] = observation.theta_rad[detection]
                 seen[track] = True
+        recovered = self._redetect(observation, snapshot, seen, xy, theta, now_s)
         window = vision.stitch(observation)
         patch = vision.stitcher.clearance_patch(self.state.map.clearance_um, window,
                                                 margin_um=4 * self.state.clearance_radius_um)
@@ -162,9 +163,49 @@ class VisionPerceptionModule:
             if patch is not None:
                 (r0, c0, r1, c1), values = patch
                 self.state.map.clearance_um[r0:r1, c0:c1] = values
+            for i in recovered:
+                self.state.events.add(now_s, "redetected", oem=i,
+                                      at_um=[round(float(v), 3) for v in xy[i]])
             observe()
 
         return apply
+
+    def _redetect(self, observation: Observation, snapshot: VisionSnapshot, seen: np.ndarray,
+                  xy: np.ndarray, theta: np.ndarray, now_s: float) -> list[int]:
+        """``vision.redetect``: each active OEM that the detector missed although its last
+        pose is in the frame is searched for within one OEM diameter of that pose (its own
+        template, relaxed threshold, merged blobs cut); found, it is seen (``xy``, ``theta``,
+        ``seen`` and its track updated in place). Returns the OEMs found so."""
+        state = self.state
+        if not state.scenario.vision.redetect:
+            return []
+        vision = self.vision
+        calibration = vision.calibration
+        image = observation.frame.image
+        height, width = image.shape
+        diameter_um = state.scenario.oems.outer_diameter_um
+        tasks = state.harvest.tasks
+        found_px = np.array([[d.x_px, d.y_px] for d in observation.detections]).reshape(-1, 2)
+        recovered = []
+        for i in map(int, np.flatnonzero(~seen)):
+            if not tasks[i].active or i >= len(vision.tracker.tracks):
+                continue
+            u, v = calibration.map_to_pixels(snapshot.oem_xy[i][None, :], observation.axis_um)[0]
+            if not (0 <= u < width and 0 <= v < height):
+                continue
+            detection = vision.detector.search_near(
+                image, float(u), float(v), diameter_um / calibration.pixel_size_um, found_px)
+            if detection is None:
+                continue
+            uv = np.array([[detection.x_px, detection.y_px]])
+            xy[i] = calibration.pixels_to_map_um(uv, observation.axis_um)[0]
+            theta[i] = detection.theta_rad
+            seen[i] = True
+            track = vision.tracker.tracks[i]
+            track.xy_um, track.theta_rad, track.last_seen_s = xy[i].copy(), theta[i], now_s
+            found_px = np.vstack([found_px, uv])
+            recovered.append(i)
+        return recovered
 
     def step(self, now_s: float) -> Update | None:
         return self.compute(self.read(now_s))

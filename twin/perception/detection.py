@@ -330,6 +330,60 @@ class OemDetector:
         return [Detection((x + 0.5) / scale - 0.5, (y + 0.5) / scale - 0.5, theta, mse, apt)
                 for mse, x, y, theta, apt in kept]
 
+    def search_near(self, image: np.ndarray, x_px: float, y_px: float, reach_px: float,
+                    avoid_px: np.ndarray | None = None, relax: float = 3.0) -> Detection | None:
+        """Track-guided re-detection: the best APT match within ``reach_px`` of a predicted
+        centre (full-resolution pixels), or None.
+
+        Unlike :meth:`detect` it does not need the OEM's blobs to form a candidate of the
+        right area and size: every dark pixel around the prediction counts, so an OEM whose
+        blob merged with debris against its rim or with a structure's edge band is still
+        found, at an APT error up to ``relax`` times ``t_apt_d``. Positions within m_s / 2
+        of ``avoid_px`` (other OEMs' detections, (k, 2) full-resolution pixels) are skipped.
+        """
+        s = self.settings
+        h, w = image.shape
+        # the crop: the search window, the template's reach and the local mean's block around it
+        margin = int(np.ceil((reach_px * s.scale + self.apt_radius_px + self.block_px) / s.scale))
+        x0, y0 = max(int(x_px) - margin, 0), max(int(y_px) - margin, 0)
+        x1, y1 = min(int(x_px) + margin + 1, w), min(int(y_px) + margin + 1, h)
+        if x1 - x0 < 2 * self.block_px or y1 - y0 < 2 * self.block_px:
+            return None
+        crop = self.binarise(image[y0:y1, x0:x1]).astype(np.float32)
+        # working pixels of the crop
+        cx, cy = (x_px - x0 + 0.5) * s.scale - 0.5, (y_px - y0 + 0.5) * s.scale - 0.5
+        reach = reach_px * s.scale
+        wx0, wy0 = max(int(cx - reach), 0), max(int(cy - reach), 0)
+        wx1 = min(int(cx + reach) + 1, crop.shape[1])
+        wy1 = min(int(cy + reach) + 1, crop.shape[0])
+        if wx1 <= wx0 or wy1 <= wy0:
+            return None
+        # the APT only over the window and the template's reach around it
+        half = self.kernels.shape[1] // 2
+        sx0, sy0 = max(wx0 - half, 0), max(wy0 - half, 0)
+        sub = crop[sy0:wy1 + half, sx0:wx1 + half]
+        errors = np.full(crop.shape, np.inf, np.float32)
+        errors[wy0:wy1, wx0:wx1] = self._apt_errors(sub, (wx0 - sx0, wy0 - sy0, wx1 - sx0,
+                                                          wy1 - sy0))
+        yy, xx = np.mgrid[0:crop.shape[0], 0:crop.shape[1]]
+        errors[np.hypot(xx - cx, yy - cy) > reach] = np.inf
+        for u, v in np.asarray(avoid_px if avoid_px is not None else [], float).reshape(-1, 2):
+            au, av = (u - x0 + 0.5) * s.scale - 0.5, (v - y0 + 0.5) * s.scale - 0.5
+            errors[np.hypot(xx - au, yy - av) < self.diameter_px / 2] = np.inf
+        iy, ix = np.unravel_index(int(np.argmin(errors)), errors.shape)
+        best = float(errors[iy, ix])
+        if not best <= relax * s.t_apt_d:
+            return None
+        x = float(ix) + _parabola_offset(errors, int(iy), int(ix), axis=1)
+        y = float(iy) + _parabola_offset(errors, int(iy), int(ix), axis=0)
+        # the OEM cut out of whatever its blob merged with: the dark pixels within its rim
+        body = crop * (np.hypot(xx - x, yy - y) <= self.diameter_px / 2 + 1.0)
+        x, y = self._refine_centre(body, (0, 0), x, y)
+        theta = self._orientation(body, (0, 0), x, y)
+        apt = self._apt_at(body, (0, 0), x, y)
+        return Detection((x + 0.5) / s.scale - 0.5 + x0, (y + 0.5) / s.scale - 0.5 + y0, theta,
+                         best, apt)
+
     def _apt_at(self, crop: np.ndarray, origin: tuple[int, int], x: float, y: float
                 ) -> tuple[float, ...]:
         half = self.kernels.shape[1] // 2

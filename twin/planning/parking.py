@@ -1,0 +1,70 @@
+"""Parking slots in an order that never closes the way to an empty one (``order = "keep_open"``).
+
+The paper's loop sends an OEM to the nearest free slot. In a parking pocket one OEM wide,
+the nearest slot is the pocket's mouth, and an OEM parked there walls in every slot
+behind it. Here a slot is given only if, with it and every slot already given occupied
+(each a disc that no OEM centre may enter), the OEM can still reach it and every other
+free slot stays reachable from where the OEM is: a flood fill over the map's free space
+for OEM centres. Among such slots the nearest wins; if none qualifies, the nearest free slot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import cv2
+import numpy as np
+
+SlotChooser = Callable[[np.ndarray, np.ndarray, np.ndarray], int]
+
+
+def _cell(xy_um: np.ndarray, resolution_um: float, shape: tuple[int, ...]) -> tuple[int, int] | None:
+    col, row = int(xy_um[0] // resolution_um), int(xy_um[1] // resolution_um)
+    if 0 <= row < shape[0] and 0 <= col < shape[1]:
+        return row, col
+    return None
+
+
+def reachable_from(free: np.ndarray, resolution_um: float, start_um: np.ndarray,
+                   blocked_um: np.ndarray, blocked_radius_um: float) -> np.ndarray:
+    """The cells (bool, as ``free``) reachable from ``start_um`` through ``free`` cells
+    (8-connected) with discs of ``blocked_radius_um`` around ``blocked_um`` (k, 2) closed."""
+    grid = free.astype(np.uint8)
+    radius_px = int(np.ceil(blocked_radius_um / resolution_um))
+    for x, y in np.asarray(blocked_um, float).reshape(-1, 2):
+        centre = (int(x // resolution_um), int(y // resolution_um))
+        cv2.circle(grid, centre, radius_px, 0, -1)
+    start = _cell(np.asarray(start_um, float), resolution_um, grid.shape)
+    if start is None or not grid[start]:
+        return np.zeros(free.shape, bool)
+    mask = np.zeros((grid.shape[0] + 2, grid.shape[1] + 2), np.uint8)
+    cv2.floodFill(grid, mask, (start[1], start[0]), 2, flags=8)
+    return grid == 2
+
+
+def keep_open_chooser(clearance_now: Callable[[], np.ndarray], resolution_um: float,
+                      clearance_radius_um: float, slots_xy_um: np.ndarray) -> SlotChooser:
+    """A chooser ``(free slots, given slots, OEM position) -> slot`` on the map's clearance
+    (``clearance_now()``, read at each call: with vision the map grows). A parked OEM closes a disc of two
+    clearance radii around its slot to the other OEMs' centres."""
+
+    def reaches(region: np.ndarray, xy_um: np.ndarray) -> bool:
+        cell = _cell(xy_um, resolution_um, region.shape)
+        return cell is not None and bool(region[cell])
+
+    def choose(free: np.ndarray, given: np.ndarray, xy_um: np.ndarray) -> int:
+        centres_free = clearance_now() >= clearance_radius_um
+        by_distance = free[np.argsort(np.linalg.norm(slots_xy_um[free] - xy_um, axis=1),
+                                      kind="stable")]
+        closed = 2 * clearance_radius_um
+        now = reachable_from(centres_free, resolution_um, xy_um, slots_xy_um[given], closed)
+        for slot in map(int, by_distance):
+            if not reaches(now, slots_xy_um[slot]):
+                continue
+            after = reachable_from(centres_free, resolution_um, xy_um,
+                                   slots_xy_um[np.append(given, slot)], closed)
+            if all(reaches(after, slots_xy_um[other]) for other in by_distance if other != slot):
+                return slot
+        return int(by_distance[0])
+
+    return choose
