@@ -137,4 +137,5 @@ _ADDED: tuple[tuple[tuple[str, ...], Any], ...] = (
     (("targets", "positions_um"), None),
     (("vision", "redetect"), False),
     (("areas", "parking", "order"), "nearest"),
+    (("pathfinding", "start_slack_px"), 2.0),
 )

@@ -253,6 +253,10 @@ class PathfindingConfig(_Model):
         '"oemtwin.planners", or "package.module:Class"')
     planner_options: dict[str, Any] = Field(
         default_factory=dict, description="keyword arguments of the planner's constructor")
+    start_slack_px: Annotated[float, Field(ge=0)] = Field(
+        2.0, description="a path from an OEM nearer a wall than its clearance radius may go "
+        "this many map pixels nearer still (2: the paper loop's; 1: no nearer than the "
+        "steering's look-ahead lets the OEM go, which frees OEMs stuck beside a wall)")
     # The options of "prm_star" (kept from before planners were plug-ins):
     roadmap_milestones: Annotated[int, Field(ge=10)] = 3000
     connect_neighbours: Annotated[int, Field(ge=1)] = 12

@@ -51,7 +51,8 @@ def prepare(state: LoopState, projector: Projector, labeled_map: LabeledMap, oem
     state.planner = scenario_planner(sc.pathfinding)
     state.planner.prepare(PlanningWorld(labeled_map.clearance_um, resolution,
                                         state.clearance_radius_um, state.oem_radius_um,
-                                        sc.oems.max_speed_mm_s * 1e3),
+                                        sc.oems.max_speed_mm_s * 1e3,
+                                        sc.pathfinding.start_slack_px),
                           stream(seed, STREAM_ROADMAP))
     dropoff = Box.around(sc.areas.dropoff.center_mm, sc.areas.dropoff.size_mm)
     parking = Box.around(sc.areas.parking.center_mm, sc.areas.parking.size_mm)

@@ -78,8 +78,11 @@ class FreeSpace:
 
     def start_radius(self, start_um: np.ndarray) -> float:
         """The clearance a path from ``start_um`` must keep: the radius, or less for an OEM
-        already pushed closer to a wall (two pixels of slack: it may leave, not approach)."""
-        return min(self.radius_um, self.world.clearance_at(start_um) - 2 * self.resolution_um)
+        already pushed closer to a wall (``world.start_slack_px`` of slack: it may leave, not
+        approach; at one pixel the path keeps what the steering's look-ahead, which reads the
+        clearance a pixel short, demands of the OEM there)."""
+        slack_um = self.world.start_slack_px * self.resolution_um
+        return min(self.radius_um, self.world.clearance_at(start_um) - slack_um)
 
     def discs_apart_from(self, point_um: np.ndarray, discs: Discs) -> Discs:
         """The discs that do not already cover ``point_um`` (an OEM inside one may leave it)."""

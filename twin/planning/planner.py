@@ -62,6 +62,8 @@ class PlanningWorld:
     pattern). ``oem_disc_radius_um``: the disc that an OEM is to the others (the
     multi-OEM interface keeps two OEMs ``radius_um + oem_disc_radius_um`` apart).
     ``max_speed_um_s``: what a multi-OEM planner may assume for its timing.
+    ``start_slack_px``: how much nearer to a wall than its start a path from an OEM already
+    closer than ``radius_um`` may go (pixels of the map).
     """
 
     clearance_um: np.ndarray
@@ -69,6 +71,7 @@ class PlanningWorld:
     radius_um: float
     oem_disc_radius_um: float = -1.0  # below zero: radius_um
     max_speed_um_s: float = 100.0
+    start_slack_px: float = 2.0
 
     def __post_init__(self) -> None:
         if self.oem_disc_radius_um < 0:
