@@ -14,13 +14,20 @@ seconds since the run started in a wall-clock run.
 * ``field_generator_silent``: every command and query waits ``delay_s`` and then
   raises :class:`DeviceTimeout` (at once in simulated time); the direct path
   (``emergency_off``, a device clear on a real instrument) still works.
+* ``debris_on_oem``: for ``duration_s`` (default: to the end) a dark bar of debris, three
+  OEM radii long and as dark as the OEM's body, lies against the rim of OEM ``oem`` in every
+  frame that shows it: their blobs merge and the full-frame detector loses the OEM (it was
+  lost so against a structure's edge band in vision sweeps), while the OEM itself moves on.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Callable
+
+import numpy as np
 
 from hardware.interfaces import Camera, DeviceError, DeviceTimeout, FieldGenerator, Frame, XYStage
 from scenarios.schema import FaultConfig
@@ -54,10 +61,16 @@ class FaultClock:
             raise DeviceTimeout(f"{what}: no answer within {self.timeout_s} s (injected fault)")
 
 
+# Where an OEM is in the frame now: (x_px, y_px, radius_px), or None if out of view.
+OemPixels = Callable[[int], tuple[float, float, float] | None]
+
+
 class FaultyCamera(Camera):
-    def __init__(self, camera: Camera, faults: FaultClock) -> None:
+    def __init__(self, camera: Camera, faults: FaultClock, oem_pixels: OemPixels | None = None
+                 ) -> None:
         self._camera = camera
         self._faults = faults
+        self._oem_pixels = oem_pixels
         self._last: Frame | None = None
 
     def snap(self) -> Frame:
@@ -66,8 +79,30 @@ class FaultyCamera(Camera):
         late = self._faults.due("camera_late")
         if late is not None:
             self._faults.late(late, "camera")
-        self._last = self._camera.snap()
+        self._last = self._with_debris(self._camera.snap())
         return self._last
+
+    def _with_debris(self, frame: Frame) -> Frame:
+        now = self._faults.clock_s()
+        image = frame.image
+        for fault in self._faults.faults:
+            if fault.kind != "debris_on_oem" or fault.oem is None or self._oem_pixels is None:
+                continue
+            if not fault.at_s <= now < fault.at_s + (fault.duration_s or np.inf):
+                continue
+            seen = self._oem_pixels(fault.oem)
+            if seen is None:
+                continue
+            x, y, r = seen
+            h, w = image.shape
+            patch = image[max(int(y - r), 0):int(y + r) + 1, max(int(x - r), 0):int(x + r) + 1]
+            if image is frame.image:
+                image = image.copy()
+            body = np.percentile(patch, 10) if patch.size else 0  # the OEM's body's level
+            x0, x1 = int(np.clip(x + 0.98 * r, 0, w)), int(np.clip(x + 3 * r, 0, w))
+            y0, y1 = int(np.clip(y - 1.5 * r, 0, h)), int(np.clip(y + 1.5 * r, 0, h))
+            image[y0:y1, x0:x1] = body
+        return frame if image is frame.image else dataclasses.replace(frame, image=image)
 
     def get_shape_px(self) -> tuple[int, int]:
         return self._camera.get_shape_px()

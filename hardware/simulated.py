@@ -585,6 +585,18 @@ class SimulatedRig:
 
         return halt
 
+    def oem_pixels(self, oem: int) -> tuple[float, float, float] | None:
+        """Where OEM ``oem`` is in a frame snapped now: (x_px, y_px, outer radius in px), or
+        None if its centre is out of view."""
+        with self.lock:
+            self.world.advance_to(self._clock_s())
+        o = self.optics
+        xy = self.world.oem_xy_um[oem][None, :]
+        if not o.camera.sees(xy, o.axis_um())[0]:
+            return None
+        u, v = o.camera.device_to_pixel(xy, o.axis_um())[0]
+        return float(u), float(v), self.oem_geometry.outer_diameter_um / 2 / o.camera.pixel_size_um
+
     def oem_truth(self, oem: int) -> dict[str, object]:
         """Where one OEM truly is now: device um and whether camera and projector field hold it."""
         with self.lock:

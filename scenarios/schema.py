@@ -381,7 +381,7 @@ class RealtimeConfig(_Model):
 
 
 FAULT_KINDS = ("camera_stops", "camera_late", "stage_raises", "stage_never_settles",
-               "field_generator_silent", "module_raises", "module_stalls")
+               "field_generator_silent", "module_raises", "module_stalls", "debris_on_oem")
 FAULT_MODULES = ("perception", "task", "pathfinding", "kinematics", "stage_planning")
 
 
@@ -391,13 +391,17 @@ class FaultConfig(_Model):
     or a module fails. How the interlock answers each is in ``twin/interlock.py``."""
 
     kind: Literal["camera_stops", "camera_late", "stage_raises", "stage_never_settles",
-                  "field_generator_silent", "module_raises", "module_stalls"]
+                  "field_generator_silent", "module_raises", "module_stalls", "debris_on_oem"]
     at_s: NonNegativeFloat
     module: Literal["perception", "task", "pathfinding", "kinematics", "stage_planning"] | None = Field(
         None, description="the module of module_raises and module_stalls")
     delay_s: PositiveFloat = Field(
         2.0, description="camera_late: how late each frame is; module_stalls: how long the module "
         "hangs; field_generator_silent: how long a call waits before it gives up")
+    oem: Annotated[int, Field(ge=0)] | None = Field(
+        None, description="debris_on_oem: the OEM (index) against whose rim debris lies")
+    duration_s: PositiveFloat | None = Field(
+        None, description="debris_on_oem: how long the debris stays (default: to the end)")
 
     @model_validator(mode="after")
     def _module_named(self) -> FaultConfig:
@@ -405,6 +409,8 @@ class FaultConfig(_Model):
             raise ValueError(f"a {self.kind} fault names its module")
         if not self.kind.startswith("module_") and self.module is not None:
             raise ValueError(f"a {self.kind} fault is a device's, not a module's: remove module")
+        if (self.kind == "debris_on_oem") != (self.oem is not None):
+            raise ValueError("a debris_on_oem fault names its oem, and only it does")
         return self
 
 
@@ -459,6 +465,10 @@ class Scenario(_Model):
                     f"modules.{name}.rate_hz {module.rate_hz} does not divide "
                     f"engine.tick_hz {self.engine.tick_hz} into whole ticks"
                 )
+        for k, fault in enumerate(self.faults):
+            if fault.oem is not None and fault.oem >= self.oems.count:
+                raise ValueError(f"faults[{k}].oem {fault.oem}: the scenario has "
+                                 f"{self.oems.count} OEMs")
         if self.calibration not in CALIBRATION_SOURCES and not self.calibration.endswith(".json"):
             raise ValueError(f'calibration: "nominal", "measure", "truth" or a .json file, got '
                              f'{self.calibration!r}')

@@ -68,3 +68,43 @@ def test_glare_around_a_lost_oem_makes_it_non_observable():
     centre = calibration.pixels_to_map_um(np.array([[1000.0, 1000.0]]), axis)[0]
     assert vision.overexposed_share(observation, centre) > 0.5
     assert vision.overexposed_share(observation, centre + [800.0, 0.0]) == 0.0
+
+
+def test_an_oem_lost_behind_debris_is_found_again_instead_of_failed(tmp_path):
+    """From 31 s to 43 s debris lies against OEM 0's rim (an injected fault): the detector's
+    blob for it merges with the debris. When the stage comes to serve it (36.6 s), the paper's
+    loop decides that it left the field (the rig's truth refutes it); with vision.redetect the
+    loop finds it by its template around its last pose in every frame, and it goes on."""
+    import json
+    import subprocess
+    import sys
+
+    from tests.conftest import scenario_file
+
+    scenario = scenario_file(tmp_path, "smoke", '\n[[faults]]\nkind = "debris_on_oem"\noem = 0\n'
+                             "at_s = 31.0\nduration_s = 12.0\n")
+    runs = {}
+    for redetect in ("false", "true"):
+        out = tmp_path / redetect
+        result = subprocess.run(
+            [sys.executable, "-m", "twin.cli", "run", str(scenario), "--perception", "vision",
+             "--calibration", "truth", "--time-limit-s", "48", "--set",
+             f"vision.redetect={redetect}", "--out", str(out), "--quiet"],
+            capture_output=True, text=True, timeout=600, check=False)
+        assert result.returncode == 0, result.stderr
+        events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+        rows = np.loadtxt(out / "trajectories.csv", delimiter=",", skiprows=1)
+        runs[redetect] = (json.loads((out / "result.json").read_text()), events, rows)
+    record, events, _ = runs["false"]
+    lost = [e for e in events if e["event"] == "failure" and e["oem"] == 0]
+    assert [(e["cause"], e["t_s"] < 48) for e in lost] == [("oem_out_of_fov", True)]
+    assert record["metrics"]["out_of_fov_confirmed"] == {"confirmed": 0, "decided": 1}
+    record, events, rows = runs["true"]
+    assert not [e for e in events if e["event"] == "failure" and e["t_s"] < 48]
+    found = [e["t_s"] for e in events if e["event"] == "redetected"]
+    assert len(found) > 20 and all(31 <= t < 43 for t in found)
+    assert {e["oem"] for e in events if e["event"] == "redetected"} == {0}
+    assert record["metrics"]["tracking_accuracy"] == 100.0
+    oem0 = rows[rows[:, 1] == 0]
+    then, last = oem0[oem0[:, 0] == 43.0][0], oem0[-1]
+    assert last[0] >= 46 and np.hypot(*(last[2:4] - then[2:4])) > 100  # debris gone, it goes on

@@ -248,7 +248,8 @@ def _wire(scenario: Scenario, seed: int, realtime: bool, progress: bool, schedul
         rig.fault_clock = faults  # type: ignore[attr-defined]
         devices = Devices(FaultyStage(devices.stage, faults), devices.projector,
                           FaultyFieldGenerator(devices.field, faults), devices.pose_sensor,
-                          None if devices.camera is None else FaultyCamera(devices.camera, faults))
+                          None if devices.camera is None
+                          else FaultyCamera(devices.camera, faults, rig.oem_pixels))
         checks = module_fault(list(scenario.faults), scheduler.clock_s)
     failure_truth: dict[int, dict[str, Any]] = {}
 
