@@ -50,3 +50,20 @@ def test_an_oem_that_waited_too_long_is_served_however_far_the_stage_must_go():
     assert plan_stage(paths, speeds, *args) is None
     target = plan_stage(paths, speeds, *args, serve_first=9)
     assert target is not None and navigable_length_um(far, space.box(target)) > 0
+
+
+def test_a_served_oem_is_held_in_the_field_until_released():
+    # The stage serves a lone OEM (its short path inside the field); nine OEMs wait at 20 mm.
+    # Free to choose, the planner leaves for the nine; holding the lone one, it stays or moves
+    # only to a field that still serves it.
+    space = OperatingSpace(1500.0, 850.0)
+    lone = np.array([[0.0, 0.0], [0.0, 300.0]])
+    crowd = [np.array([[20000.0 + x, 0.0], [20000.0 + x, 600.0]])
+             for x in np.linspace(-1200.0, 1200.0, 9)]
+    paths, speeds = [lone, *crowd], np.full(10, 400.0)
+    args = (np.array([0.0, 0.0]), space, 5000.0, (-1e6, -1e6, 1e6, 1e6), 24, 0.05, 0.0)
+    left = plan_stage(paths, speeds, *args)
+    assert left is not None and navigable_length_um(lone, space.box(left)) == 0
+    assert plan_stage(paths, speeds, *args, serve_first=0) is not None  # served: released
+    held = plan_stage(paths, speeds, *args, serve_first=0, hold=True)
+    assert held is None or navigable_length_um(lone, space.box(held)) > 0
