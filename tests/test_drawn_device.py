@@ -127,30 +127,53 @@ def test_a_drawn_device_that_cannot_be_used_is_one_line(tmp_path):
 def one_oem_corridor(tmp_path):
     """Two OEMs must both go through a corridor 320 um wide (an OEM and its pattern need 250)
     in a wall 1.6 mm thick: collect on each side, drop off on the right, park on the left."""
-    image = np.full((200, 400), 255, np.uint8)
-    image[:10], image[-10:], image[:, :10], image[:, -10:] = 0, 0, 0, 0
+    image = walled_image()
     image[:, 120:280] = 0
     image[84:116, 120:280] = 255
+    return drawn_scenario(tmp_path, image, {
+        "time_limit_s = 300.0": "time_limit_s = 600.0",
+        "positions_um = [[3000.0, 1500.0], [1000.0, 500.0]]":
+            "positions_um = [[3400.0, 1600.0], [600.0, 400.0]]",
+        "center_mm = [3.0, 0.6]": "center_mm = [3.4, 0.5]",
+        "center_mm = [1.0, 1.5]": "center_mm = [0.6, 1.5]"})
+
+
+def walled_image():
+    """The 4 mm x 2 mm device at 10 um a pixel, walls all round, free inside."""
+    image = np.full((200, 400), 255, np.uint8)
+    image[:10], image[-10:], image[:, :10], image[:, -10:] = 0, 0, 0, 0
+    return image
+
+
+def drawn_scenario(tmp_path, image, replacements):
+    """The corridor scenario with ``image`` as its device and ``replacements`` made."""
     cv2.imwrite(str(tmp_path / "corridor.png"), image)
-    text = (SCENARIO.replace("time_limit_s = 300.0", "time_limit_s = 600.0")
-            .replace("positions_um = [[3000.0, 1500.0], [1000.0, 500.0]]",
-                     "positions_um = [[3400.0, 1600.0], [600.0, 400.0]]")
-            .replace("center_mm = [3.0, 0.6]", "center_mm = [3.4, 0.5]")
-            .replace("center_mm = [1.0, 1.5]", "center_mm = [0.6, 1.5]"))
+    text = SCENARIO
+    for old, new in replacements.items():
+        assert old in text, old
+        text = text.replace(old, new)
     path = tmp_path / "corridor.toml"
     path.write_text(text)
     return path
 
 
+def run_variants(tmp_path, scenario, variants):
+    """{label: (result.json, events)} of one run of ``scenario`` a variant's extra options."""
+    outcomes = {}
+    for label, options in variants.items():
+        out = tmp_path / label
+        result = oemtwin("run", str(scenario), *options, "--out", str(out), "--quiet")
+        assert result.returncode == 0, result.stderr
+        events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+        outcomes[label] = (json.loads((out / "result.json").read_text()), events)
+    return outcomes
+
+
 def test_in_a_one_oem_corridor_the_paper_s_planner_deadlocks_and_prioritized_planning_finishes(
         tmp_path):
-    scenario = one_oem_corridor(tmp_path)
-    outcomes = {}
-    for planner in ("prm_star", "prioritized"):
-        out = tmp_path / planner
-        result = oemtwin("run", str(scenario), "--planner", planner, "--out", str(out), "--quiet")
-        assert result.returncode == 0, result.stderr
-        outcomes[planner] = json.loads((out / "result.json").read_text())
+    outcomes = {planner: record for planner, (record, _) in run_variants(
+        tmp_path, one_oem_corridor(tmp_path),
+        {planner: ("--planner", planner) for planner in ("prm_star", "prioritized")}).items()}
     # The paper's planner plans each OEM alone, around the other where it stands: the OEM
     # behind waits for a path that the one ahead blocks, and is failed after the stall timeout.
     paper = outcomes["prm_star"]
@@ -165,37 +188,28 @@ def parking_pocket(tmp_path):
     """A parking pocket one OEM wide (320 um) and 980 um deep above an open hall, two slots
     in it one behind the other; two OEMs without targets park from the hall, the first
     nearer to the pocket."""
-    image = np.full((200, 400), 255, np.uint8)
-    image[:10], image[-10:], image[:, :10], image[:, -10:] = 0, 0, 0, 0
+    image = walled_image()
     image[:100, :184] = 0  # image row 0 is the map's top: the pocket spans y 1000-1990 um
     image[:100, 216:] = 0
-    cv2.imwrite(str(tmp_path / "corridor.png"), image)
-    text = (SCENARIO.replace("time_limit_s = 300.0", "time_limit_s = 400.0")
-            .replace("start_um = [[600.0, 1000.0], [3400.0, 1000.0]]",
-                     "start_um = [[1500.0, 600.0], [3300.0, 400.0]]")
-            .replace("[targets]\ncount = 2\npositions_um = [[3000.0, 1500.0], [1000.0, 500.0]]",
-                     "[targets]\ncount = 0")
-            .replace("center_mm = [3.0, 0.6]", "center_mm = [0.6, 0.5]")
-            .replace("[areas.parking]\ncenter_mm = [1.0, 1.5]\nsize_mm = [0.8, 0.6]",
-                     "[areas.parking]\ncenter_mm = [2.0, 1.5]\nsize_mm = [0.32, 0.98]\n"
-                     "slot_spacing_um = 400.0"))
-    path = tmp_path / "corridor.toml"
-    path.write_text(text)
-    return path
+    return drawn_scenario(tmp_path, image, {
+        "time_limit_s = 300.0": "time_limit_s = 400.0",
+        "start_um = [[600.0, 1000.0], [3400.0, 1000.0]]":
+            "start_um = [[1500.0, 600.0], [3300.0, 400.0]]",
+        "[targets]\ncount = 2\npositions_um = [[3000.0, 1500.0], [1000.0, 500.0]]":
+            "[targets]\ncount = 0",
+        "center_mm = [3.0, 0.6]": "center_mm = [0.6, 0.5]",
+        "[areas.parking]\ncenter_mm = [1.0, 1.5]\nsize_mm = [0.8, 0.6]":
+            "[areas.parking]\ncenter_mm = [2.0, 1.5]\nsize_mm = [0.32, 0.98]\n"
+            "slot_spacing_um = 400.0"})
 
 
 def test_in_a_parking_pocket_the_nearest_slot_walls_in_the_other_and_keep_open_does_not(
         tmp_path):
-    scenario = parking_pocket(tmp_path)
-    outcomes = {}
-    for order in ("nearest", "keep_open"):
-        out = tmp_path / order
-        result = oemtwin("run", str(scenario), "--set", f"areas.parking.order={order!r}",
-                         "--out", str(out), "--quiet")
-        assert result.returncode == 0, result.stderr
-        events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
-        parked = {e["oem"]: e["slot"] for e in events if e["event"] == "parked"}
-        outcomes[order] = (json.loads((out / "result.json").read_text()), parked)
+    outcomes = {order: (record, {e["oem"]: e["slot"] for e in events if e["event"] == "parked"})
+                for order, (record, events) in run_variants(
+                    tmp_path, parking_pocket(tmp_path),
+                    {order: ("--set", f"areas.parking.order={order!r}")
+                     for order in ("nearest", "keep_open")}).items()}
     # nearest first: the first OEM takes the pocket's mouth and walls in the deep slot
     paper, parked = outcomes["nearest"]
     assert parked == {0: 0} and paper["oems"][1]["outcome"] == "failure"
