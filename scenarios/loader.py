@@ -138,4 +138,5 @@ _ADDED: tuple[tuple[tuple[str, ...], Any], ...] = (
     (("vision", "redetect"), False),
     (("areas", "parking", "order"), "nearest"),
     (("pathfinding", "start_slack_px"), 2.0),
+    (("targets", "routing"), "nearest"),
 )

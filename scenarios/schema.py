@@ -172,6 +172,10 @@ class TargetConfig(_Model):
     capture_radius_um: PositiveFloat = 40.0
     positions_um: list[tuple[float, float]] | None = Field(
         None, description="each target's place on the map (um), instead of drawn ones")
+    routing: Literal["nearest", "cvrp"] = Field(
+        "nearest", description="which targets an OEM with room for more cargo collects: the "
+        "nearest free one next (the paper's), or on its first trip the route of a capacitated "
+        "vehicle-routing plan over path lengths (OR-Tools; twin/planning/routing.py)")
 
 
 class MovingObstacleConfig(MotionLimits):

@@ -61,6 +61,8 @@ class OemTask:
     travelled_since_progress_um: float = 0.0
     outside_since_progress_s: float = 0.0
     finished_s: float | None = None
+    # targets planned next (targets.routing), held for it (TARGET_ASSIGNED) until then
+    route: list[int] = field(default_factory=list)
 
     @property
     def active(self) -> bool:
@@ -200,9 +202,15 @@ class Harvest:
         return int(free[np.argmin(gaps)])
 
     def next_after_cargo_change(self, oem: int, xy_um: np.ndarray, now_s: float) -> None:
-        """After a pick-up or a release: the closest free target while capacity allows, else
-        the drop-off with cargo, else parking (III-F2)."""
+        """After a pick-up or a release: the next free target of its planned route, else the
+        closest free target while capacity allows, else the drop-off with cargo, else
+        parking (III-F2)."""
         task = self.tasks[oem]
+        while task.route and self.target_state[task.route[0]] != TARGET_ASSIGNED:
+            task.route.pop(0)  # removed meanwhile
+        if task.route and len(task.cargo) < self.cargo_capacity:
+            self.send_to_target(oem, task.route.pop(0), now_s)
+            return
         nearest = self.closest_free_target(xy_um)
         if nearest is not None and len(task.cargo) < self.cargo_capacity:
             self.send_to_target(oem, nearest, now_s)
@@ -246,10 +254,13 @@ class Harvest:
         task.finished_s = now_s
 
     def fail(self, oem: int, cause: str, now_s: float) -> None:
-        """The task side of a failure: a target it had not collected, and its slot, free up."""
+        """The task side of a failure: a target it had not collected (and those planned for
+        it), and its slot, free up."""
         task = self.tasks[oem]
-        if task.target >= 0 and self.target_state[task.target] == TARGET_ASSIGNED:
-            self.target_state[task.target] = TARGET_FREE
+        for target in [task.target, *task.route]:
+            if target >= 0 and self.target_state[target] == TARGET_ASSIGNED:
+                self.target_state[target] = TARGET_FREE
+        task.route = []
         if task.slot >= 0:
             self.slot_taken[task.slot] = False
         task.phase = Phase.FAILED

@@ -22,10 +22,11 @@ from twin.planning.assignment import assign_targets
 from twin.planning.parking import keep_open_chooser
 from twin.planning.planner import Discs, PlanningWorld, path_length_um, plan_one
 from twin.planning.registry import scenario_planner
+from twin.planning.routing import plan_routes
 from twin.planning.stage_motion import OperatingSpace
 from twin.registry import Movers, WanderDraws
 from twin.state import LoopState
-from twin.task import Box, Harvest, parking_slots
+from twin.task import TARGET_ASSIGNED, Box, Harvest, parking_slots
 
 # SeedSequence spawn keys of the control framework's random streams (physics uses 100+).
 STREAM_ROADMAP = 201
@@ -128,13 +129,38 @@ def assign_initial_targets(state: LoopState, now_s: float) -> None:
         for j in range(n_targets):
             path = plan_one(state.planner, state.oem_xy[i], harvest.targets_xy[j], Discs.empty())
             cost[i, j] = path_length_um(path)
-    pairs = dict(assign_targets(cost))
+    sc = state.scenario
+    if sc.targets.routing == "cvrp" and sc.oems.cargo_capacity > 1:
+        routes = _cvrp_routes(state, cost)
+        for i, route in enumerate(routes):
+            harvest.tasks[i].route = route[1:]
+            harvest.target_state[route[1:]] = TARGET_ASSIGNED  # held for it
+        pairs = {i: route[0] for i, route in enumerate(routes) if route}
+        state.events.add(now_s, "routes", routes=routes)
+    else:
+        pairs = dict(assign_targets(cost))
     for i in range(n_oems):
         if i in pairs:
             harvest.send_to_target(i, pairs[i], now_s)
         else:
             harvest.send_to_parking(i, state.oem_xy[i], now_s)
     state.events.add(now_s, "assignment", pairs=[[i, j] for i, j in sorted(pairs.items())])
+
+
+def _cvrp_routes(state: LoopState, start_cost_um: np.ndarray) -> list[list[int]]:
+    """targets.routing = "cvrp": each OEM's first trip, over path lengths (um)."""
+    harvest = state.harvest
+    targets = harvest.targets_xy
+    between = np.zeros((len(targets), len(targets)))
+    for j in range(len(targets)):
+        for k in range(len(targets)):
+            if j != k:
+                path = plan_one(state.planner, targets[j], targets[k], Discs.empty())
+                between[j, k] = path_length_um(path)
+    inner = harvest.dropoff.shrunk(state.clearance_radius_um)
+    to_dropoff = np.array([path_length_um(plan_one(state.planner, t, inner.nearest_point(t),
+                                                   Discs.empty())) for t in targets])
+    return plan_routes(start_cost_um, between, to_dropoff, state.scenario.oems.cargo_capacity)
 
 
 def survey_tiles(state: LoopState) -> list[tuple[float, float]]:
