@@ -123,6 +123,10 @@ def scenario_sha256(scenario: Scenario) -> str:
             holder = holder[parent]
         if holder[key] == default:
             del holder[key]
+    for fault in data.get("faults", []):
+        for key, default in _ADDED_TO_FAULTS:
+            if fault[key] == default:
+                del fault[key]
     canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(canonical.encode()).hexdigest()
 
@@ -140,3 +144,5 @@ _ADDED: tuple[tuple[tuple[str, ...], Any], ...] = (
     (("pathfinding", "start_slack_px"), 2.0),
     (("targets", "routing"), "nearest"),
 )
+# keys that each [[faults]] entry gained later
+_ADDED_TO_FAULTS: tuple[tuple[str, Any], ...] = (("oem", None), ("duration_s", None))
