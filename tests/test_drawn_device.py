@@ -216,3 +216,42 @@ def test_in_a_parking_pocket_the_nearest_slot_walls_in_the_other_and_keep_open_d
     together, parked = outcomes["keep_open"]
     assert together["metrics"]["task_success_rate"] == 100.0
     assert parked == {0: 1, 1: 0}  # the first OEM goes deep, the second parks behind it
+
+
+def corridor_with_siding(tmp_path):
+    """2.6 mm x 1.4 mm, one projector field: two halls joined by a corridor one OEM wide
+    (y 540-860 um) through a block 1 mm long, a siding above its middle. Both targets lie
+    in the right hall, the drop-off in the left, parking in the right: the OEM that starts
+    right brings its cargo left while the other is on its way right."""
+    image = np.full((140, 260), 255, np.uint8)
+    image[:10], image[-10:], image[:, :10], image[:, -10:] = 0, 0, 0, 0
+    image[:, 80:180] = 0
+    image[54:86, 80:180] = 255  # the corridor
+    image[14:54, 110:150] = 255  # the siding, x 1100-1500 um, y 860-1260 um
+    return drawn_scenario(tmp_path, image, {
+        "width_mm = 4.0": "width_mm = 2.6", "height_mm = 2.0": "height_mm = 1.4",
+        "time_limit_s = 300.0": "time_limit_s = 600.0",
+        "start_um = [[600.0, 1000.0], [3400.0, 1000.0]]":
+            "start_um = [[450.0, 700.0], [2150.0, 700.0]]",
+        "positions_um = [[3000.0, 1500.0], [1000.0, 500.0]]":
+            "positions_um = [[2000.0, 1150.0], [2350.0, 1000.0]]",
+        "center_mm = [3.0, 0.6]\nsize_mm = [0.6, 0.6]": "center_mm = [0.45, 1.05]\nsize_mm = [0.5, 0.4]",
+        "center_mm = [1.0, 1.5]\nsize_mm = [0.8, 0.6]":
+            "center_mm = [2.15, 0.35]\nsize_mm = [0.6, 0.4]\nslot_spacing_um = 300.0"})
+
+
+def test_two_oems_that_must_pass_in_a_corridor_deadlock_one_by_one_and_yielding_lets_them(
+        tmp_path):
+    slack = ("--set", "pathfinding.start_slack_px=1")
+    outcomes = run_variants(tmp_path, corridor_with_siding(tmp_path), {
+        "prm_star": ("--planner", "prm_star", *slack),
+        "prioritized": ("--planner", "prioritized", *slack),
+        "yielding": ("--planner", "yielding", *slack)})
+    for planner in ("prm_star", "prioritized"):  # each waits for a way that the other blocks
+        record = outcomes[planner][0]
+        causes = [o["failure_cause"] for o in record["oems"]]
+        assert causes == ["unreachable_destination"] * 2, (planner, causes)
+        assert record["metrics"]["time_s"] > 240  # the stall timeout
+    record = outcomes["yielding"][0]
+    assert record["metrics"]["task_success_rate"] == 100.0
+    assert record["metrics"]["time_s"] < 60

@@ -13,7 +13,13 @@ import pytest
 
 from scenarios import load_scenario, scenario_sha256
 from twin.mapping import LabeledMap
-from twin.planning.planner import Discs, MultiOEMPlanner, PlanningWorld, path_length_um
+from twin.planning.planner import (
+    Discs,
+    MultiOEMPlanner,
+    PlanningWorld,
+    first_conflict_s,
+    path_length_um,
+)
 from twin.planning.registry import BUILT_IN, PlannerError, make_planner, planner_names
 from twin.testing.invariants import path_violations
 
@@ -225,3 +231,38 @@ def test_planners_check_and_list_on_the_command_line() -> None:
     bad = _oemtwin("planners", "check", "twin.testing.broken:IgnoresMovingObstacles",
                    "--examples", "60")
     assert bad.returncode == 1 and "counterexample: PlanningProblem(" in bad.stderr
+
+
+def _corridor_with_siding() -> PlanningWorld:
+    """2.6 mm x 1.4 mm: two halls joined by a corridor one OEM wide (y 540-860 um) through a
+    block (x 800-1800), a siding above its middle (x 1100-1500, up to y 1260)."""
+    obstacles = np.zeros((140, 260), bool)  # row 0 at y = 0, 10 um a pixel
+    obstacles[:10], obstacles[-10:], obstacles[:, :10], obstacles[:, -10:] = True, True, True, True
+    obstacles[:, 80:180] = True
+    obstacles[54:86, 80:180] = False
+    obstacles[86:126, 110:150] = False
+    clearance = LabeledMap.from_obstacles(obstacles, 10.0).clearance_um
+    return PlanningWorld(clearance, 10.0, 125.0, 100.0, 400.0)
+
+
+def test_yielding_sends_one_of_two_oems_head_on_in_a_corridor_aside_and_the_other_after_it():
+    world = _corridor_with_siding()
+    planner = make_planner("yielding")
+    planner.prepare(world, np.random.default_rng(0))
+    starts = np.array([[1000.0, 700.0], [1600.0, 700.0]])
+    goals = np.array([[2150.0, 700.0], [450.0, 700.0]])
+    # planned one by one around each other (the paper's way), neither has a path
+    for i in (0, 1):
+        other = Discs(starts[[1 - i]], np.array([100.0]))
+        assert planner.single.plan(starts[i], goals[i], other) is None
+    passer, aside = planner.plan_all(starts, goals, Discs.empty())
+    assert passer is not None and aside is not None
+    assert np.allclose(passer.points_um[[0, -1]], [starts[0], goals[0]])
+    assert np.allclose(aside.points_um[0], starts[1])
+    refuge = aside.points_um[-1]
+    assert world.clearance_at(refuge) >= 125.0
+    # the refuge keeps clear of the passer's way, and the two never meet on their timed paths
+    gaps = [np.min(np.linalg.norm(passer.position_at(np.linspace(0, 20, 400)) - refuge, axis=1))]
+    assert min(gaps) >= 225.0
+    assert first_conflict_s(passer, aside, 225.0) is None
+    assert passer.times_s[0] > 0  # it waits until the other is out of its way

@@ -27,6 +27,7 @@ BUILT_IN = {
     "rrt_star": "twin.planning.ompl_planners:RRTStarPlanner",
     "fmt_star": "twin.planning.ompl_planners:FMTStarPlanner",
     "prioritized": "twin.planning.prioritized:PrioritizedPlanner",
+    "yielding": "twin.planning.yielding:YieldingPlanner",
 }
 
 
