@@ -19,7 +19,6 @@ import numpy as np
 from twin.planning.planner import (
     Discs,
     PlanningWorld,
-    SingleOEMPlanner,
     TimedPath,
     first_conflict_s,
 )
@@ -30,15 +29,12 @@ class PrioritizedPlanner:
 
     def __init__(self, single: str = "prm_star", single_options: dict[str, Any] | None = None,
                  delay_step_s: float = 0.5, max_delay_s: float = 60.0) -> None:
-        from twin.planning.registry import PlannerError, make_planner
+        from twin.planning.registry import make_single_planner
 
         if not (delay_step_s > 0 and max_delay_s >= 0):
             raise ValueError(f"prioritized: delay_step_s > 0 and max_delay_s >= 0, got "
                              f"{delay_step_s} and {max_delay_s}")
-        inner = make_planner(single, single_options)
-        if not isinstance(inner, SingleOEMPlanner) or hasattr(inner, "plan_all"):
-            raise PlannerError(f"prioritized: single = {single!r} is not a single-OEM planner")
-        self.single = inner
+        self.single = make_single_planner("prioritized", single, single_options)
         self.delay_step_s, self.max_delay_s = float(delay_step_s), float(max_delay_s)
         self.last_failure: str | None = None
 

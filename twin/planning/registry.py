@@ -99,3 +99,13 @@ def scenario_planner(config: PathfindingConfig) -> SingleOEMPlanner | MultiOEMPl
         options = {"milestones": config.roadmap_milestones,
                    "connect_neighbours": config.connect_neighbours, **options}
     return make_planner(config.planner, options)
+
+
+def make_single_planner(owner: str, name: str, options: dict[str, Any] | None
+                        ) -> SingleOEMPlanner:
+    """The single-OEM planner that the multi-OEM planner ``owner`` builds on; PlannerError
+    (one line) if ``name`` is not one."""
+    inner = make_planner(name, options)
+    if not isinstance(inner, SingleOEMPlanner) or hasattr(inner, "plan_all"):
+        raise PlannerError(f"{owner}: single = {name!r} is not a single-OEM planner")
+    return inner

@@ -24,7 +24,6 @@ import numpy as np
 from twin.planning.planner import (
     Discs,
     PlanningWorld,
-    SingleOEMPlanner,
     TimedPath,
     first_conflict_s,
 )
@@ -47,15 +46,12 @@ class YieldingPlanner:
     def __init__(self, single: str = "prm_star", single_options: dict[str, Any] | None = None,
                  refuges: int = 12, reach_um: float = 3000.0, wait_s: float = 0.5,
                  max_delay_s: float = 60.0) -> None:
-        from twin.planning.registry import PlannerError, make_planner
+        from twin.planning.registry import make_single_planner
 
         if refuges < 1 or reach_um <= 0 or wait_s <= 0:
             raise ValueError(f"yielding: refuges >= 1, reach_um > 0 and wait_s > 0, got "
                              f"{refuges}, {reach_um} and {wait_s}")
-        inner = make_planner(single, single_options)
-        if not isinstance(inner, SingleOEMPlanner) or hasattr(inner, "plan_all"):
-            raise PlannerError(f"yielding: single = {single!r} is not a single-OEM planner")
-        self.single = inner
+        self.single = make_single_planner("yielding", single, single_options)
         self.refuges, self.reach_um, self.wait_s = int(refuges), float(reach_um), float(wait_s)
         self.max_delay_s = float(max_delay_s)
         self.last_failure: str | None = None
