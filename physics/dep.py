@@ -37,6 +37,7 @@ import numpy as np
 import pymunk
 from pymunk import batch
 
+from physics import dep_step
 from physics.device_map import DeviceMap
 
 BOLTZMANN_PN_UM_PER_K = 1.380649e-5  # k_B in pN um / K
@@ -106,10 +107,15 @@ class DriftFlow:
         self._a = per_mode / wavenumber
 
     def velocity_um_s(self, xy_um: np.ndarray, t_s: float) -> np.ndarray:
-        arg = xy_um @ self._k.T + self._w * t_s + self._phase  # (n, modes)
-        c = np.cos(arg) * self._a
+        vx, minus_vy = self.velocity_parts(xy_um, t_s)
+        return np.stack([vx, -minus_vy], axis=1)
+
+    def velocity_parts(self, xy_um: np.ndarray, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The flow's x velocity and its y velocity negated (um/s), each (n,)."""
+        # The products stay numpy's (BLAS), the rest is compiled in numpy's order.
+        c = dep_step.flow_modes(xy_um @ self._k.T, self._w, t_s, self._phase, self._a)
         # v = (d psi/dy, -d psi/dx)
-        return np.stack([c @ self._k[:, 1], -(c @ self._k[:, 0])], axis=1)
+        return c @ self._k[:, 1], c @ self._k[:, 0]
 
 
 def _static_segments(device: DeviceMap) -> list[tuple[tuple[float, float], tuple[float, float]]]:
@@ -170,7 +176,7 @@ class DepWorld:
         self._patch_xy = np.array([[q.x_um, q.y_um] for q in self.patches]).reshape(-1, 2)
         self._patch_r = np.array([q.radius_um for q in self.patches])
         # Per-step constants, computed once (the same values, not a pass over arrays each step).
-        self._brownian_um_s = (self._brownian_um / p.step_s)[:, None]
+        self._brownian_um_s = self._brownian_um / p.step_s
         self._is_oem = self.kind == _KIND_OEM
         # Brownian draws come in blocks of steps: the generator fills a block in the order
         # that one draw a step takes, so the sequence is the same, for one call per block.
@@ -221,6 +227,8 @@ class DepWorld:
         self._order = self._native_order()
         self._xy = xy.copy()
         self._theta = theta.copy()
+        self._force_rows = np.zeros((self._n_native, self._force_stride))  # the static body's stay 0
+        self._no_patch = np.ones(n + m)
 
     # ---------------------------------------------------------------- bookkeeping
     def _native_order(self) -> np.ndarray:
@@ -233,26 +241,14 @@ class DepWorld:
         return np.array([row_of_id[body.id] for body in self._bodies], dtype=np.int64)
 
     def _pull_state(self) -> None:
+        """Read every body's state back from pymunk; add the OEMs' distances moved."""
         self._read.clear()
         batch.get_space_bodies(self.space, self._state_fields, self._read)
         rows = np.frombuffer(self._read.float_buf(), dtype=np.float64).reshape(-1, self._state_stride)
-        rows = rows[self._order]
         at = self._state_at
-        a, p, v, w = at["ANGLE"], at["POSITION"], at["VELOCITY"], at["ANGULAR_VELOCITY"]
-        self._theta = rows[:, a].copy()
-        self._xy = rows[:, p:p + 2].copy()
-        self._v = rows[:, v:v + 2].copy()
-        self._omega = rows[:, w].copy()
-
-    def _push_velocity(self, v_um_s: np.ndarray, omega_rad_s: np.ndarray) -> None:
-        """Forces and torques that bring each body to this velocity within one step."""
-        dt = self.params.step_s
-        rows = np.zeros((self._n_native, self._force_stride))
-        fo, to = self._force_at
-        rows[self._order, fo:fo + 2] = self._mass[:, None] * (v_um_s - self._v) / dt
-        rows[self._order, to] = self._moment * (omega_rad_s - self._omega) / dt
-        self._write.set_float_buf(np.ascontiguousarray(rows).ravel().data)
-        batch.set_space_bodies(self.space, self._force_fields, self._write)
+        dep_step.pull_state(rows, self._order, at["ANGLE"], at["POSITION"], at["VELOCITY"],
+                            at["ANGULAR_VELOCITY"], self._n_oems, self._xy, self._theta, self._v,
+                            self._omega, self.travelled_um)
 
     # ---------------------------------------------------------------- devices
     def show_patterns(self, xy_um: np.ndarray, theta_rad: np.ndarray, radius_um: float) -> None:
@@ -277,26 +273,27 @@ class DepWorld:
     # ---------------------------------------------------------------- dynamics
     def trap_force_pn(self, xy_um: np.ndarray, theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """DEP force (n, 2) in pN and torque (n,) in pN um on OEMs at these poses."""
-        p = self.params
         n = len(xy_um)
         force = np.zeros((n, 2))
         torque = np.zeros(n)
-        if not self.field_on or len(self.patterns_xy_um) == 0 or n == 0:
-            return force, torque
-        scale = (self.amplitude_vpp / p.nominal_amplitude_vpp) ** 2
-        delta = self.patterns_xy_um[None, :, :] - xy_um[:, None, :]  # (n, k, 2)
-        d = np.sqrt((delta**2).sum(axis=2))
-        fade = np.clip((p.trap_capture_radius_um - d) / p.capture_fade_um, 0.0, 1.0)
-        magnitude = scale * p.trap_max_force_pn * np.tanh(d / p.trap_saturation_um) * fade
-        unit = delta / np.maximum(d, 1e-9)[:, :, None]
-        force = (magnitude[:, :, None] * unit).sum(axis=1)
-        dtheta = self.patterns_theta_rad[None, :] - theta_rad[:, None]
-        torque = (scale * p.trap_max_torque_pn_um * np.sin(dtheta) * fade).sum(axis=1)
+        self._add_trap_force(np.ascontiguousarray(xy_um, float), np.ascontiguousarray(theta_rad, float),
+                             force, torque)
         return force, torque
+
+    def _add_trap_force(self, xy_um: np.ndarray, theta_rad: np.ndarray, force_out: np.ndarray,
+                        torque_out: np.ndarray) -> None:
+        p = self.params
+        if not self.field_on or len(self.patterns_xy_um) == 0 or len(xy_um) == 0:
+            return
+        scale = (self.amplitude_vpp / p.nominal_amplitude_vpp) ** 2
+        delta, d, ratio = dep_step.trap_geometry(xy_um, self.patterns_xy_um, p.trap_saturation_um)
+        dep_step.trap_sums(delta, d, np.tanh(ratio), theta_rad, self.patterns_theta_rad,
+                           scale * p.trap_max_force_pn, scale * p.trap_max_torque_pn_um,
+                           p.trap_capture_radius_um, p.capture_fade_um, force_out, torque_out)
 
     def _drag_factor_here(self) -> np.ndarray:
         if len(self._patch_r) == 0:
-            return np.ones(len(self._xy))
+            return self._no_patch
         gap = self._xy[:, None, :] - self._patch_xy[None, :, :]
         d = np.sqrt(np.add.reduce(gap * gap, axis=2))  # np.linalg.norm's own sum, less overhead
         on_patch = (d < self._patch_r[None, :]).any(axis=1) & self._is_oem
@@ -306,25 +303,24 @@ class DepWorld:
         """One fixed step of ``params.step_s``."""
         p = self.params
         n = self._n_oems
-        force = np.zeros_like(self._xy)
+        force = np.zeros((len(self._xy), 2))
         torque = np.zeros(len(self._xy))
-        force[:n], torque[:n] = self.trap_force_pn(self._xy[:n], self._theta[:n])
-        factor = self._drag_factor_here()
-        velocity = force / (self._drag * factor)[:, None] + self.flow.velocity_um_s(self._xy, self.t_s)
-        omega = torque / (self._rot_drag * factor)
+        self._add_trap_force(self._xy[:n], self._theta[:n], force, torque)
+        flow_x, flow_y_negated = self.flow.velocity_parts(self._xy, self.t_s)
         if self._noise_next == len(self._noise):
             self._noise = self.rng.standard_normal((_NOISE_BLOCK_STEPS, len(self._xy), 3))
             self._noise_next = 0
         noise = self._noise[self._noise_next]
         self._noise_next += 1
-        velocity += noise[:, :2] * self._brownian_um_s
-        omega += noise[:, 2] * self._brownian_rad / p.step_s
-        self._push_velocity(velocity, omega)
-        before = self._xy[:n].copy()
+        fo, to = self._force_at
+        dep_step.velocity_forces(force, torque, self._drag_factor_here(), self._drag, self._rot_drag,
+                                 flow_x, flow_y_negated, noise, self._brownian_um_s,
+                                 self._brownian_rad, p.step_s, self._mass, self._moment, self._v,
+                                 self._omega, self._order, fo, to, self._force_rows)
+        self._write.set_float_buf(self._force_rows.ravel().data)
+        batch.set_space_bodies(self.space, self._force_fields, self._write)
         self.space.step(p.step_s)
         self._pull_state()
-        moved = self._xy[:n] - before
-        self.travelled_um += np.sqrt(np.add.reduce(moved * moved, axis=1))
         self.t_s = (self.steps + 1) * p.step_s
         self.steps += 1
         self.oem_xy_um = self._xy[:n].copy()

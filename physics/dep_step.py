@@ -1,0 +1,181 @@
+"""The arithmetic of one DEP step (``physics.dep``), compiled, in numpy's order.
+
+The step was numpy on arrays of a few dozen bodies: some sixty calls of one or two us
+each, for a few us of arithmetic. These kernels do the same operations in the same order,
+so that every result is bit for bit the numpy expression it replaced (the run hashes of
+``tests/test_determinism.py`` hold it): a sum over an array's innermost axis follows numpy's
+pairwise summation, a sum over an outer axis runs in index order, elementwise arithmetic is
+IEEE's either way. What numpy computes with code of its own stays with numpy: ``np.tanh``
+(its SIMD tanh differs from the C library's in the last bit) and the drift flow's matrix
+products (BLAS, with fused multiply-adds in an order of its own).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _pairwise_block(a: np.ndarray, start: int, count: int) -> float:
+    """numpy's pairwise sum of at most 128 terms: in order below 8, else 8 running sums."""
+    if count < 8:
+        total = 0.0
+        for j in range(start, start + count):
+            total += a[j]
+        return total
+    r = a[start:start + 8].copy()
+    j = start + 8
+    end = start + count - count % 8
+    while j < end:
+        for lane in range(8):
+            r[lane] += a[j + lane]
+        j += 8
+    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while j < start + count:
+        total += a[j]
+        j += 1
+    return total
+
+
+@njit(cache=True)
+def pairwise_sum(a: np.ndarray) -> float:
+    """``np.add.reduce`` of a contiguous float64 vector, rounded as numpy rounds it: blocks
+    of at most 128 terms, and past that the two halves (the first a multiple of 8) added.
+    numpy recurses; this walks the same tree with a stack (numba caches no recursion)."""
+    if len(a) <= 128:
+        return _pairwise_block(a, 0, len(a))
+    depth = 64
+    starts = np.empty(depth, np.int64)
+    counts = np.empty(depth, np.int64)
+    visits = np.zeros(depth, np.int64)  # 0 new, 1 first half summed, 2 both
+    partial = np.empty(depth)
+    result = 0.0
+    top = 0
+    starts[0], counts[0], visits[0] = 0, len(a), 0
+    while top >= 0:
+        start, count = starts[top], counts[top]
+        if count <= 128:
+            result = _pairwise_block(a, start, count)
+            top -= 1
+        elif visits[top] == 0:
+            half = count // 2
+            half -= half % 8
+            visits[top] = 1
+            top += 1
+            starts[top], counts[top], visits[top] = start, half, 0
+            continue
+        elif visits[top] == 1:
+            partial[top] = result
+            half = count // 2
+            half -= half % 8
+            visits[top] = 2
+            top += 1
+            starts[top], counts[top], visits[top] = start + half, count - half, 0
+            continue
+        else:
+            result = partial[top] + result
+            top -= 1
+        # a finished node hands its sum (in result) to its parent
+    return result
+
+
+@njit(cache=True)
+def trap_geometry(oem_xy: np.ndarray, pattern_xy: np.ndarray,
+                  saturation_um: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Offsets (n, k, 2) from each OEM to each pattern, distances d (n, k) and d / saturation."""
+    n, k = oem_xy.shape[0], pattern_xy.shape[0]
+    delta = np.empty((n, k, 2))
+    d = np.empty((n, k))
+    ratio = np.empty((n, k))
+    for i in range(n):
+        for j in range(k):
+            dx = pattern_xy[j, 0] - oem_xy[i, 0]
+            dy = pattern_xy[j, 1] - oem_xy[i, 1]
+            delta[i, j, 0] = dx
+            delta[i, j, 1] = dy
+            d[i, j] = math.sqrt(dx * dx + dy * dy)
+            ratio[i, j] = d[i, j] / saturation_um
+    return delta, d, ratio
+
+
+@njit(cache=True)
+def trap_sums(delta: np.ndarray, d: np.ndarray, tanh_ratio: np.ndarray, oem_theta: np.ndarray,
+              pattern_theta: np.ndarray, force_scale_pn: float, torque_scale_pn_um: float,
+              capture_radius_um: float, fade_um: float, force_out: np.ndarray,
+              torque_out: np.ndarray) -> None:
+    """Each OEM's DEP force and torque summed over the patterns, into ``force_out[:n]`` and
+    ``torque_out[:n]`` (``physics.dep`` gives the model)."""
+    n, k = d.shape
+    torque_terms = np.empty(k)
+    for i in range(n):
+        fx = 0.0
+        fy = 0.0
+        for j in range(k):
+            fade = min(max((capture_radius_um - d[i, j]) / fade_um, 0.0), 1.0)
+            magnitude = force_scale_pn * tanh_ratio[i, j] * fade
+            norm = max(d[i, j], 1e-9)
+            fx += magnitude * (delta[i, j, 0] / norm)
+            fy += magnitude * (delta[i, j, 1] / norm)
+            torque_terms[j] = torque_scale_pn_um * math.sin(pattern_theta[j] - oem_theta[i]) * fade
+        force_out[i, 0] = fx
+        force_out[i, 1] = fy
+        torque_out[i] = pairwise_sum(torque_terms)
+
+
+@njit(cache=True)
+def flow_modes(projected: np.ndarray, angular_rate: np.ndarray, t_s: float, phase: np.ndarray,
+               amplitude: np.ndarray) -> np.ndarray:
+    """``cos(k.x + w t + phase) * a`` (n, modes) from ``projected`` = k.x (n, modes)."""
+    out = np.empty(projected.shape)
+    for i in range(projected.shape[0]):
+        for j in range(projected.shape[1]):
+            out[i, j] = math.cos(projected[i, j] + angular_rate[j] * t_s + phase[j]) * amplitude[j]
+    return out
+
+
+@njit(cache=True)
+def velocity_forces(force: np.ndarray, torque: np.ndarray, drag_factor: np.ndarray,
+                    drag: np.ndarray, rot_drag: np.ndarray, flow_x: np.ndarray,
+                    flow_y_negated: np.ndarray, noise: np.ndarray, brownian_um_s: np.ndarray,
+                    brownian_rad: np.ndarray, step_s: float, mass: np.ndarray,
+                    moment: np.ndarray, velocity_now: np.ndarray, omega_now: np.ndarray,
+                    row_of_body: np.ndarray, force_col: int, torque_col: int,
+                    rows_out: np.ndarray) -> None:
+    """The overdamped velocity of every body (forces over drag, plus drift and Brownian
+    terms), written as the force and torque rows that reach it within one step."""
+    for i in range(force.shape[0]):
+        drag_here = drag[i] * drag_factor[i]
+        vx = force[i, 0] / drag_here + flow_x[i]
+        vy = force[i, 1] / drag_here + -flow_y_negated[i]
+        omega = torque[i] / (rot_drag[i] * drag_factor[i])
+        vx += noise[i, 0] * brownian_um_s[i]
+        vy += noise[i, 1] * brownian_um_s[i]
+        omega += noise[i, 2] * brownian_rad[i] / step_s
+        row = row_of_body[i]
+        rows_out[row, force_col] = mass[i] * (vx - velocity_now[i, 0]) / step_s
+        rows_out[row, force_col + 1] = mass[i] * (vy - velocity_now[i, 1]) / step_s
+        rows_out[row, torque_col] = moment[i] * (omega - omega_now[i]) / step_s
+
+
+@njit(cache=True)
+def pull_state(rows: np.ndarray, row_of_body: np.ndarray, angle_col: int, position_col: int,
+               velocity_col: int, omega_col: int, n_oems: int, xy: np.ndarray, theta: np.ndarray,
+               velocity: np.ndarray, omega: np.ndarray, travelled_um: np.ndarray) -> None:
+    """Bodies' state from pymunk's rows into our arrays (in place), adding each OEM's
+    distance moved this step to ``travelled_um``."""
+    for i in range(xy.shape[0]):
+        row = row_of_body[i]
+        x, y = rows[row, position_col], rows[row, position_col + 1]
+        if i < n_oems:
+            dx = x - xy[i, 0]
+            dy = y - xy[i, 1]
+            travelled_um[i] += math.sqrt(dx * dx + dy * dy)
+        xy[i, 0] = x
+        xy[i, 1] = y
+        theta[i] = rows[row, angle_col]
+        velocity[i, 0] = rows[row, velocity_col]
+        velocity[i, 1] = rows[row, velocity_col + 1]
+        omega[i] = rows[row, omega_col]
