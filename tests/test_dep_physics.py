@@ -181,3 +181,44 @@ def test_advance_integrates_whole_steps_up_to_now_and_never_back():
     assert w.steps == 2
     w.advance_to(1.0)
     assert w.steps == 250
+
+
+def _numpy_trap_force(w: DepWorld, xy: np.ndarray, theta: np.ndarray):
+    """The trap model written as numpy expressions (the arithmetic the kernels must match)."""
+    p = w.params
+    scale = (w.amplitude_vpp / p.nominal_amplitude_vpp) ** 2
+    delta = w.patterns_xy_um[None, :, :] - xy[:, None, :]
+    d = np.sqrt((delta**2).sum(axis=2))
+    fade = np.clip((p.trap_capture_radius_um - d) / p.capture_fade_um, 0.0, 1.0)
+    magnitude = scale * p.trap_max_force_pn * np.tanh(d / p.trap_saturation_um) * fade
+    unit = delta / np.maximum(d, 1e-9)[:, :, None]
+    force = (magnitude[:, :, None] * unit).sum(axis=1)
+    dtheta = w.patterns_theta_rad[None, :] - theta[:, None]
+    torque = (scale * p.trap_max_torque_pn_um * np.sin(dtheta) * fade).sum(axis=1)
+    return force, torque
+
+
+@settings(max_examples=40, deadline=None)
+@given(oems=st.integers(1, 12), patterns=st.integers(1, 140), seed=st.integers(0, 2**16))
+def test_compiled_trap_force_is_numpy_s_arithmetic_bit_for_bit(oems, patterns, seed):
+    # The compiled step promises numpy's bits (runs stay byte-identical); 8 and 128 patterns
+    # are where numpy's pairwise summation changes its order.
+    rng = np.random.default_rng(seed)
+    w = world(rng.uniform(300, 2000, (oems, 2)))
+    w.amplitude_vpp = float(rng.uniform(5, 40))
+    near = w.oem_xy_um[rng.integers(0, oems, patterns)]  # patterns within and past capture
+    w.show_patterns(near + rng.normal(0, 60, (patterns, 2)), rng.uniform(-4, 4, patterns), 125.0)
+    theta = rng.uniform(-4, 4, oems)
+    force, torque = w.trap_force_pn(w.oem_xy_um, theta)
+    expected_force, expected_torque = _numpy_trap_force(w, w.oem_xy_um, theta)
+    assert np.array_equal(force, expected_force)
+    assert np.array_equal(torque, expected_torque)
+
+
+def test_pairwise_sum_rounds_as_numpy_does():
+    from physics.dep_step import pairwise_sum
+
+    rng = np.random.default_rng(5)
+    for n in [*range(0, 300), 1000, 1023, 4097]:
+        a = rng.normal(size=n) * rng.uniform(0, 1e6, n)
+        assert pairwise_sum(a) == np.add.reduce(a), n
