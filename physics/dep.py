@@ -30,6 +30,7 @@ constant between calls.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -228,7 +229,9 @@ class DepWorld:
         self._xy = xy.copy()
         self._theta = theta.copy()
         self._force_rows = np.zeros((self._n_native, self._force_stride))  # the static body's stay 0
-        self._no_patch = np.ones(n + m)
+        self._write.set_float_buf(self._force_rows.reshape(-1).data)
+        self._force = np.zeros((n + m, 2))  # free bodies feel no trap: their rows stay 0
+        self._torque = np.zeros(n + m)
 
     # ---------------------------------------------------------------- bookkeeping
     def _native_order(self) -> np.ndarray:
@@ -261,10 +264,14 @@ class DepWorld:
                               theta_rad: np.ndarray, radius_um: float) -> None:
         """Pattern set k (``counts[k]`` consecutive rows) from ``times_s[k]`` on: the physics
         integrates up to each set's time under the one before."""
+        xy = np.asarray(xy_um, float).reshape(-1, 2)
+        theta = np.asarray(theta_rad, float).reshape(-1)
+        self.patterns_radius_um = float(radius_um)
         start = 0
-        for t_s, count in zip(times_s, counts):
-            self.advance_to(float(t_s))
-            self.show_patterns(xy_um[start:start + count], theta_rad[start:start + count], radius_um)
+        for t_s, count in zip(np.asarray(times_s, float).tolist(), np.asarray(counts).tolist()):
+            self.advance_to(t_s)
+            self.patterns_xy_um = xy[start:start + count].copy()
+            self.patterns_theta_rad = theta[start:start + count].copy()
             start += count
 
     def set_field(self, on: bool) -> None:
@@ -291,20 +298,31 @@ class DepWorld:
                            scale * p.trap_max_force_pn, scale * p.trap_max_torque_pn_um,
                            p.trap_capture_radius_um, p.capture_fade_um, force_out, torque_out)
 
-    def _drag_factor_here(self) -> np.ndarray:
-        if len(self._patch_r) == 0:
-            return self._no_patch
-        gap = self._xy[:, None, :] - self._patch_xy[None, :, :]
-        d = np.sqrt(np.add.reduce(gap * gap, axis=2))  # np.linalg.norm's own sum, less overhead
-        on_patch = (d < self._patch_r[None, :]).any(axis=1) & self._is_oem
-        return np.where(on_patch, self.params.patch_drag_factor, 1.0)
-
     def step(self) -> None:
         """One fixed step of ``params.step_s``."""
+        self._step()
+        self._publish()
+
+    def advance_to(self, t_s: float) -> None:
+        """Integrate whole fixed steps up to ``t_s`` (s); never backwards."""
+        target_steps = math.floor(t_s / self.params.step_s + 1e-9)
+        if self.steps >= target_steps:
+            return
+        while self.steps < target_steps:
+            self._step()
+        self._publish()
+
+    def _publish(self) -> None:
+        n = self._n_oems
+        self.oem_xy_um = self._xy[:n].copy()
+        self.oem_theta_rad = self._theta[:n].copy()
+
+    def _step(self) -> None:
         p = self.params
         n = self._n_oems
-        force = np.zeros((len(self._xy), 2))
-        torque = np.zeros(len(self._xy))
+        force, torque = self._force, self._torque
+        force[:n] = 0.0
+        torque[:n] = 0.0
         self._add_trap_force(self._xy[:n], self._theta[:n], force, torque)
         flow_x, flow_y_negated = self.flow.velocity_parts(self._xy, self.t_s)
         if self._noise_next == len(self._noise):
@@ -313,24 +331,17 @@ class DepWorld:
         noise = self._noise[self._noise_next]
         self._noise_next += 1
         fo, to = self._force_at
-        dep_step.velocity_forces(force, torque, self._drag_factor_here(), self._drag, self._rot_drag,
+        dep_step.velocity_forces(force, torque, self._xy, self._patch_xy, self._patch_r,
+                                 self._is_oem, p.patch_drag_factor, self._drag, self._rot_drag,
                                  flow_x, flow_y_negated, noise, self._brownian_um_s,
                                  self._brownian_rad, p.step_s, self._mass, self._moment, self._v,
                                  self._omega, self._order, fo, to, self._force_rows)
-        self._write.set_float_buf(self._force_rows.ravel().data)
+        # self._write exports self._force_rows (set once): the kernel wrote into it
         batch.set_space_bodies(self.space, self._force_fields, self._write)
         self.space.step(p.step_s)
         self._pull_state()
-        self.t_s = (self.steps + 1) * p.step_s
         self.steps += 1
-        self.oem_xy_um = self._xy[:n].copy()
-        self.oem_theta_rad = self._theta[:n].copy()
-
-    def advance_to(self, t_s: float) -> None:
-        """Integrate whole fixed steps up to ``t_s`` (s); never backwards."""
-        target_steps = int(np.floor(t_s / self.params.step_s + 1e-9))
-        while self.steps < target_steps:
-            self.step()
+        self.t_s = self.steps * p.step_s
 
     @property
     def free_xy_um(self) -> np.ndarray:

@@ -137,20 +137,30 @@ def flow_modes(projected: np.ndarray, angular_rate: np.ndarray, t_s: float, phas
 
 
 @njit(cache=True)
-def velocity_forces(force: np.ndarray, torque: np.ndarray, drag_factor: np.ndarray,
-                    drag: np.ndarray, rot_drag: np.ndarray, flow_x: np.ndarray,
+def velocity_forces(force: np.ndarray, torque: np.ndarray, xy: np.ndarray,
+                    patch_xy: np.ndarray, patch_radius_um: np.ndarray, is_oem: np.ndarray,
+                    patch_drag_factor: float, drag: np.ndarray, rot_drag: np.ndarray, flow_x: np.ndarray,
                     flow_y_negated: np.ndarray, noise: np.ndarray, brownian_um_s: np.ndarray,
                     brownian_rad: np.ndarray, step_s: float, mass: np.ndarray,
                     moment: np.ndarray, velocity_now: np.ndarray, omega_now: np.ndarray,
                     row_of_body: np.ndarray, force_col: int, torque_col: int,
                     rows_out: np.ndarray) -> None:
-    """The overdamped velocity of every body (forces over drag, plus drift and Brownian
-    terms), written as the force and torque rows that reach it within one step."""
+    """The overdamped velocity of every body (forces over drag, an OEM's drag times
+    ``patch_drag_factor`` on a patch, plus drift and Brownian terms), written as the force and
+    torque rows that reach it within one step."""
     for i in range(force.shape[0]):
-        drag_here = drag[i] * drag_factor[i]
+        factor = 1.0
+        if is_oem[i]:
+            for q in range(patch_xy.shape[0]):
+                gx = xy[i, 0] - patch_xy[q, 0]
+                gy = xy[i, 1] - patch_xy[q, 1]
+                if math.sqrt(gx * gx + gy * gy) < patch_radius_um[q]:
+                    factor = patch_drag_factor
+                    break
+        drag_here = drag[i] * factor
         vx = force[i, 0] / drag_here + flow_x[i]
         vy = force[i, 1] / drag_here + -flow_y_negated[i]
-        omega = torque[i] / (rot_drag[i] * drag_factor[i])
+        omega = torque[i] / (rot_drag[i] * factor)
         vx += noise[i, 0] * brownian_um_s[i]
         vy += noise[i, 1] * brownian_um_s[i]
         omega += noise[i, 2] * brownian_rad[i] / step_s

@@ -219,6 +219,6 @@ def test_pairwise_sum_rounds_as_numpy_does():
     from physics.dep_step import pairwise_sum
 
     rng = np.random.default_rng(5)
-    for n in [*range(0, 300), 1000, 1023, 4097]:
+    for n in [*range(300), 1000, 1023, 4097]:
         a = rng.normal(size=n) * rng.uniform(0, 1e6, n)
         assert pairwise_sum(a) == np.add.reduce(a), n
