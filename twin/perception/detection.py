@@ -43,6 +43,7 @@ import numpy as np
 from scipy.sparse.csgraph import connected_components
 
 from scenarios.oem_geometry import CogwheelGeometry
+from twin.perception.components import components_with_stats
 
 
 @dataclass(frozen=True)
@@ -314,7 +315,7 @@ class OemDetector:
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Every OEM found in ``image`` (full-resolution pixel coordinates), best first."""
         binary = self.binarise(image)
-        _count, labels, stats, centroids = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        _count, labels, stats, centroids = components_with_stats(binary)
         found: list[tuple[float, float, float, float, tuple[float, ...]]] = []
         for combo, box, merged in self._candidates(stats, centroids):
             for x, y, mse, crop, origin in self._match(labels, combo, box, merged):

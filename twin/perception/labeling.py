@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from twin.perception.components import components_with_stats
+
 
 @dataclass(frozen=True)
 class LabelingSettings:
@@ -44,7 +46,7 @@ def label_obstacles(image: np.ndarray, bit_depth: int, pixel_size_um: float,
         binary[cv2.dilate(glare, np.ones((5, 5), np.uint8)) > 0] = 0
     kernel = np.ones((s.opening_px, s.opening_px), np.uint8)
     opened = cv2.morphologyEx(binary, cv2.MORPH_OPEN, kernel)
-    _count, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
+    _count, labels, stats, _ = components_with_stats(opened)
     extent_px = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
     pixel_um = pixel_size_um / s.scale
     keep = extent_px * pixel_um >= s.min_component_um
