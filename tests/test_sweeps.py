@@ -213,12 +213,29 @@ class KillsItsReader:
         return os.system, ("kill -9 $PPID",)
 
 
-def test_a_process_that_dies_is_a_failed_run_not_a_crash():
-    from twin.sweep_worker import RunTask, run_in_fresh_process
+@pytest.mark.parametrize("how", ["fresh interpreter", "forked from the fork server"])
+def test_a_process_that_dies_is_a_failed_run_not_a_crash(how):
+    from twin.sweep_worker import RunTask, run_in_forked_process, run_in_fresh_process
 
-    outcome = run_in_fresh_process(RunTask(KillsItsReader(), 0))
+    run = run_in_fresh_process if how == "fresh interpreter" else run_in_forked_process
+    outcome = run(RunTask(KillsItsReader(), 0))
     assert outcome.failed and outcome.files == {}
     assert outcome.error == "the run's process killed by SIGKILL"
+
+
+def test_a_forked_run_gives_a_fresh_interpreter_s_bytes():
+    from twin.sweep_worker import RunTask, run_in_forked_process, run_in_fresh_process
+
+    from scenarios import load_scenario
+
+    task = RunTask(load_scenario("smoke"), 3)
+    forked, fresh = run_in_forked_process(task), run_in_fresh_process(task)
+    assert not forked.failed and not fresh.failed
+    def record(outcome):  # timing.json holds wall times
+        return {name: data for name, data in outcome.files.items() if name != "timing.json"}
+
+    assert record(forked) == record(fresh)
+    assert {"result.json", "events.jsonl", "trajectories.csv", "timing.json"} <= set(forked.files)
 
 
 def test_confidence_intervals_and_comparisons_are_scipys():

@@ -1,7 +1,8 @@
 """Where a sweep's runs execute: local processes (the default) or a Dask cluster.
 
-Both run every run in a fresh interpreter (``twin.sweep_worker``) and hand back its record, so
-a sweep's directory is the same whatever ran it. An executor takes ``(key, task)`` pairs and
+Both run every run in a process of its own (``twin.sweep_worker``: forked from a warm fork
+server locally, a fresh interpreter on a Dask worker) and hand back its record, so a sweep's
+directory is the same whatever ran it. An executor takes ``(key, task)`` pairs and
 yields ``(key, outcome)`` as runs finish; a run that raises or whose process dies is an outcome
 with an error, never an exception.
 """
@@ -16,7 +17,13 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from twin.records import write_record
-from twin.sweep_worker import RunOutcome, RunTask, kill_running, run_in_fresh_process
+from twin.sweep_worker import (
+    RunOutcome,
+    RunTask,
+    kill_running,
+    run_in_forked_process,
+    run_in_fresh_process,
+)
 
 Keyed = tuple[Any, RunTask]
 
@@ -41,7 +48,8 @@ class Executor(Protocol):
 
 
 class LocalProcesses:
-    """``jobs`` runs at a time, each in its own process on this machine."""
+    """``jobs`` runs at a time, each in its own process on this machine (forked from a warm
+    fork server)."""
 
     def __init__(self, jobs: int | None = None) -> None:
         self.jobs = jobs or os.cpu_count() or 1
@@ -53,7 +61,7 @@ class LocalProcesses:
     def run(self, tasks: list[Keyed], record_dirs: dict[Any, Path]) -> Iterator[tuple[Any, RunOutcome]]:
         pool = ThreadPoolExecutor(max_workers=max(1, min(self.jobs, len(tasks))),
                                   thread_name_prefix="sweep-run")
-        futures = {pool.submit(run_in_fresh_process, task): key for key, task in tasks}
+        futures = {pool.submit(run_in_forked_process, task): key for key, task in tasks}
         try:
             for future in as_completed(futures):
                 yield futures[future], future.result()

@@ -1,15 +1,24 @@
-"""One run of a sweep in a fresh Python process, its record returned as bytes.
+"""One run of a sweep in a process of its own, its record returned as bytes.
 
-Every executor (local processes, Dask workers) runs a sweep's runs through
-:func:`run_in_fresh_process`: a run's result then never depends on what ran before it in
-the same process (OMPL's generator is seeded once a process, numba and module state stay
-per process), and whoever asked for the run writes its record. The child (:func:`main`) reads
-a pickled :class:`RunTask` on stdin and writes a pickled :class:`RunOutcome` on stdout; it exits by itself when its parent dies (a sweep killed with
-SIGKILL leaves no orphan that writes afterwards).
+Every run of a sweep runs in a new process: a run's result then never depends on what ran
+before it (OMPL's generator is seeded once a process, numba and module state stay per
+process), and whoever asked for the run writes its record. Two ways to get that process:
+
+* :func:`run_in_forked_process` (local sweeps): forked from a warm fork server
+  (``multiprocessing``'s forkserver) that has imported the simulation once and run nothing,
+  so a run does not pay the interpreter's start and the imports (about 1.7 s) again.
+* :func:`run_in_fresh_process` (Dask workers, whose daemonic processes may not fork
+  children through ``multiprocessing``): a new interpreter; the child (:func:`main`) reads a
+  pickled :class:`RunTask` on stdin and writes a pickled :class:`RunOutcome` on stdout.
+
+Either child exits by itself when its parent dies (a sweep killed with SIGKILL leaves no
+orphan that writes afterwards; a forked run's parent is the fork server, which exits with
+the sweep).
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import pickle
 import signal
@@ -21,6 +30,7 @@ import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from scenarios import Scenario
 
@@ -28,7 +38,11 @@ _PARENT_POLL_S = 0.2
 # The child imports this module by name (under ``python -m`` it would be __main__, and the
 # outcome that it pickles would name a class that its parent cannot find).
 _CHILD = "import sys; from twin.sweep_worker import main; sys.exit(main())"
-_live: set[subprocess.Popen[bytes]] = set()  # runs' processes, for kill_running
+_live: set[subprocess.Popen[bytes] | multiprocessing.process.BaseProcess] = set()  # for kill_running
+_LAST_WORDS_LINES = 20
+# The fork server imports these once (it runs nothing); each run is forked from it.
+_FORK_SERVER = multiprocessing.get_context("forkserver")
+_FORK_SERVER.set_forkserver_preload(["twin.run", "twin.sweep_worker"])
 _live_lock = threading.Lock()
 
 
@@ -90,6 +104,62 @@ def main() -> int:
     return 0
 
 
+def _forked_main(payload: bytes, results: Any, last_words_path: str) -> None:
+    """A forked run's body: the task unpickled here, the outcome sent back pickled, and
+    stderr into ``last_words_path`` (the parent tells the tail when the process dies)."""
+    last_words = os.open(last_words_path, os.O_WRONLY | os.O_APPEND)
+    os.dup2(last_words, sys.stderr.fileno())
+    os.dup2(last_words, sys.stdout.fileno())  # stray prints too
+    os.close(last_words)
+    _exit_with_parent()
+    outcome = _run_here(pickle.loads(payload))
+    results.send_bytes(pickle.dumps(outcome, protocol=pickle.HIGHEST_PROTOCOL))
+    results.close()
+
+
+def run_in_forked_process(task: RunTask) -> RunOutcome:
+    """Run ``task`` in a process forked from the warm fork server; a run that raises or a
+    process that dies is an outcome with ``error`` set, never an exception."""
+    receiver, sender = _FORK_SERVER.Pipe(duplex=False)
+    descriptor, last_words_path = tempfile.mkstemp(prefix="oemtwin-run-", suffix=".stderr")
+    os.close(descriptor)
+    process = _FORK_SERVER.Process(
+        target=_forked_main, name=f"oemtwin-run-seed-{task.seed}",
+        args=(pickle.dumps(task, protocol=pickle.HIGHEST_PROTOCOL), sender, last_words_path))
+    try:
+        process.start()
+        sender.close()
+        with _live_lock:
+            _live.add(process)
+        try:
+            data = receiver.recv_bytes()
+        except EOFError:  # the process died before it answered
+            data = b""
+        process.join()
+        if process.exitcode == 0 and data:
+            outcome: RunOutcome = pickle.loads(data)
+            return outcome
+        last = Path(last_words_path).read_text("utf-8", "replace").strip().splitlines()
+        return RunOutcome(task.seed, error=f"the run's process {_how_it_ended(process.exitcode)}",
+                          detail="\n".join(last[-_LAST_WORDS_LINES:]))
+    except BaseException:
+        if process.is_alive():
+            process.kill()
+            process.join()
+        raise
+    finally:
+        with _live_lock:
+            _live.discard(process)
+        receiver.close()
+        os.unlink(last_words_path)
+
+
+def _how_it_ended(code: int | None) -> str:
+    if code is not None and code < 0 and -code in signal.valid_signals():
+        return f"killed by {signal.Signals(-code).name}"
+    return f"exited with status {code}"
+
+
 def run_in_fresh_process(task: RunTask) -> RunOutcome:
     """Run ``task`` in a new interpreter; a run that raises or a process that dies is an
     outcome with ``error`` set, never an exception."""
@@ -109,11 +179,9 @@ def run_in_fresh_process(task: RunTask) -> RunOutcome:
     if process.returncode == 0 and stdout:
         outcome: RunOutcome = pickle.loads(stdout)
         return outcome
-    code = process.returncode
-    how = (f"killed by {signal.Signals(-code).name}" if code < 0 and -code in signal.valid_signals()
-           else f"exited with status {code}")
-    last = stderr.decode("utf-8", "replace").strip().splitlines()[-20:]
-    return RunOutcome(task.seed, error=f"the run's process {how}", detail="\n".join(last))
+    last = stderr.decode("utf-8", "replace").strip().splitlines()[-_LAST_WORDS_LINES:]
+    return RunOutcome(task.seed, error=f"the run's process {_how_it_ended(process.returncode)}",
+                      detail="\n".join(last))
 
 
 def kill_running() -> None:
