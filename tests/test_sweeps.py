@@ -224,9 +224,8 @@ def test_a_process_that_dies_is_a_failed_run_not_a_crash(how):
 
 
 def test_a_forked_run_gives_a_fresh_interpreter_s_bytes():
-    from twin.sweep_worker import RunTask, run_in_forked_process, run_in_fresh_process
-
     from scenarios import load_scenario
+    from twin.sweep_worker import RunTask, run_in_forked_process, run_in_fresh_process
 
     task = RunTask(load_scenario("smoke"), 3)
     forked, fresh = run_in_forked_process(task), run_in_fresh_process(task)
