@@ -87,14 +87,19 @@ def test_sigkill_then_the_same_command_finishes_only_what_is_missing(reference, 
     command = [sys.executable, "-m", "twin.cli", "sweep", "smoke", "--repeats", "4", "--jobs", "1",
                "--out", str(out)]
     sweep = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    while len(list(out.glob("seed-*/result.json"))) < 2 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    # while it runs, a second sweep into the same directory is refused
-    second = oemtwin("sweep", "smoke", "--repeats", "4", "--out", str(out))
-    assert second.returncode == 2 and "another sweep is writing into it" in second.stderr
-    sweep.send_signal(signal.SIGKILL)
-    sweep.wait()
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(out.glob("seed-*/result.json"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        # Stopped mid-sweep (a smoke run takes well under a second, less than a second
+        # command takes to start): it holds the directory and records nothing more.
+        sweep.send_signal(signal.SIGSTOP)
+        # while it holds it, a second sweep into the same directory is refused
+        second = oemtwin("sweep", "smoke", "--repeats", "4", "--out", str(out))
+        assert second.returncode == 2 and "another sweep is writing into it" in second.stderr
+    finally:
+        sweep.send_signal(signal.SIGKILL)
+        sweep.wait()
     finished = sorted(out.glob("seed-*/result.json"))
     assert 2 <= len(finished) < 4
     time.sleep(1.0)  # the run under way notices that its parent died, and exits unrecorded
