@@ -141,6 +141,7 @@ _ADDED: tuple[tuple[tuple[str, ...], Any], ...] = (
     (("targets", "positions_um"), None),
     (("vision", "redetect"), False),
     (("areas", "parking", "order"), "nearest"),
+    (("areas", "parking", "hold"), False),
     (("pathfinding", "start_slack_px"), 2.0),
     (("targets", "routing"), "nearest"),
 )

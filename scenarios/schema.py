@@ -227,6 +227,10 @@ class ParkingArea(Area):
     order: Literal["nearest", "keep_open"] = Field(
         "nearest", description="which free slot an OEM parks in: the nearest (the paper's), or "
         "the nearest whose filling leaves every other free slot reachable")
+    hold: bool = Field(
+        False, description="a parked OEM keeps its light trap where it parked while it is seen "
+        "inside the operating space, so that it does not drift into the way of the others "
+        "(the paper lets it go)")
 
 
 class AreasConfig(_Model):

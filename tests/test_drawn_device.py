@@ -255,3 +255,32 @@ def test_two_oems_that_must_pass_in_a_corridor_deadlock_one_by_one_and_yielding_
     record = outcomes["yielding"][0]
     assert record["metrics"]["task_success_rate"] == 100.0
     assert record["metrics"]["time_s"] < 60
+
+
+def drifting_parking(tmp_path):
+    """The DEP twin with a strong drift (20 um/s): OEM 0 starts on the parking area's only
+    slot and parks at once, inside the projector field; OEM 1 works a target meanwhile."""
+    return drawn_scenario(tmp_path, walled_image(), {
+        'name = "corridor"': 'name = "drifting"\nphysics = "dep"\ncalibration = "truth"',
+        "time_limit_s = 300.0": "time_limit_s = 60.0",
+        "start_um = [[600.0, 1000.0], [3400.0, 1000.0]]":
+            "start_um = [[2000.0, 1500.0], [3000.0, 1200.0]]",
+        "[targets]\ncount = 2\npositions_um = [[3000.0, 1500.0], [1000.0, 500.0]]":
+            "[targets]\ncount = 1\npositions_um = [[3400.0, 600.0]]",
+        "center_mm = [1.0, 1.5]": "center_mm = [2.0, 1.5]",
+        "[pathfinding]": "[dep]\ndrift_speed_um_s = 20.0\n\n[pathfinding]"})
+
+
+def test_a_parked_oem_drifts_into_the_device_unless_the_loop_holds_it(tmp_path):
+    outcomes = run_variants(tmp_path, drifting_parking(tmp_path), {
+        "let go": (), "held": ("--set", "areas.parking.hold=true")})
+    travel_um = {}
+    for label, (_record, events) in outcomes.items():
+        assert next(e for e in events if e["event"] == "parked") == {
+            "event": "parked", "oem": 0, "slot": 0, "t_s": 0.0}
+        rows = np.loadtxt(tmp_path / label / "trajectories.csv", delimiter=",", skiprows=1)
+        xy = rows[rows[:, 1] == 0][:, 2:4]
+        travel_um[label] = float(np.linalg.norm(xy - xy[0], axis=1).max())
+    assert travel_um["let go"] > 500  # the paper's loop lets it go: the flow carries it off
+    # its trap holds it on its slot (the drag of the flow offsets it in the trap by ~8 um)
+    assert travel_um["held"] < 25

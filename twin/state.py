@@ -28,7 +28,7 @@ from twin.mapping import LabeledMap
 from twin.planning.planner import MultiOEMPlanner, SingleOEMPlanner
 from twin.planning.stage_motion import OperatingSpace
 from twin.registry import Movers, WanderDraws
-from twin.task import Harvest
+from twin.task import Harvest, Phase
 
 
 @dataclass
@@ -130,6 +130,12 @@ class LoopState:
         """Whether the OEM is inside the projector operating space."""
         box, xy = self.box, self.oem_xy[oem]
         return bool(box[0] <= xy[0] <= box[2] and box[1] <= xy[1] <= box[3])
+
+    def trapped(self, oem: int) -> bool:
+        """Whether the loop keeps a light trap on the OEM: while its task is active, and
+        after it parked when ``areas.parking.hold`` says so."""
+        task = self.harvest.tasks[oem]
+        return task.active or (task.phase is Phase.PARKED and self.scenario.areas.parking.hold)
 
     def fail(self, oem: int, cause: str, now_s: float) -> None:
         """The OEM's task fails for ``cause``; its pattern stops and its path is dropped."""

@@ -31,7 +31,8 @@ def observation_update(state: LoopState, now_s: float, xy: np.ndarray, theta: np
     An OEM keeps its last observed pose while unseen. A light pattern farther
     than ``servo.leash_um`` from its OEM's observation restarts on it at rest:
     the trap has let go or lags too far behind (the paper keeps pattern and
-    OEM close so that the DEP force suffices, IV-C). An active OEM unseen for
+    OEM close so that the DEP force suffices, IV-C); so does a parked OEM that the
+    loop holds (``areas.parking.hold``). An active OEM unseen for
     ``servo.lost_after_s`` while its last pose lies inside the camera field,
     one radius from its edges, is lost (``lost_cause`` names why).
     """
@@ -44,7 +45,7 @@ def observation_update(state: LoopState, now_s: float, xy: np.ndarray, theta: np
         state.last_seen_s[seen] = now_s
         leash = state.scenario.servo.leash_um
         for i in map(int, np.flatnonzero(seen)):
-            if not tasks[i].active:
+            if not state.trapped(i):
                 continue
             if np.hypot(*(m.pos[i] - xy[i])) > leash:
                 m.pos[i] = xy[i]
@@ -172,10 +173,11 @@ class VisionPerceptionModule:
 
     def _redetect(self, observation: Observation, snapshot: VisionSnapshot, seen: np.ndarray,
                   xy: np.ndarray, theta: np.ndarray, now_s: float) -> list[int]:
-        """``vision.redetect``: each active OEM that the detector missed although its last
-        pose is in the frame is searched for within one OEM diameter of that pose (its own
-        template, relaxed threshold, merged blobs cut); found, it is seen (``xy``, ``theta``,
-        ``seen`` and its track updated in place). Returns the OEMs found so."""
+        """``vision.redetect``: each trapped OEM (active, or parked and held) that the detector
+        missed although its last pose is in the frame is searched for within one OEM diameter
+        of that pose (its own template, relaxed threshold, merged blobs cut); found, it is
+        seen (``xy``, ``theta``, ``seen`` and its track updated in place). Returns the OEMs
+        found so."""
         state = self.state
         if not state.scenario.vision.redetect:
             return []
@@ -184,11 +186,10 @@ class VisionPerceptionModule:
         image = observation.frame.image
         height, width = image.shape
         diameter_um = state.scenario.oems.outer_diameter_um
-        tasks = state.harvest.tasks
         found_px = np.array([[d.x_px, d.y_px] for d in observation.detections]).reshape(-1, 2)
         recovered = []
         for i in map(int, np.flatnonzero(~seen)):
-            if not tasks[i].active or i >= len(vision.tracker.tracks):
+            if not state.trapped(i) or i >= len(vision.tracker.tracks):
                 continue
             u, v = calibration.map_to_pixels(snapshot.oem_xy[i][None, :], observation.axis_um)[0]
             if not (0 <= u < width and 0 <= v < height):

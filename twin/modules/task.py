@@ -46,7 +46,8 @@ class TaskModule:
                   and np.linalg.norm(xy - task.destination_um) <= sc.failure.park_tolerance_um
                   and np.hypot(*state.movers.vel[i]) < 0.01 * state.movers.s_max[i]):
                 harvest.park(i, now_s)
-                state.movers.enabled[i] = False
+                # held (areas.parking.hold): the mover stays where it parked, its trap lit
+                state.movers.enabled[i] = state.trapped(i)
                 state.movers.set_path(i, None)
                 state.events.add(now_s, "parked", oem=i, slot=task.slot)
                 continue
