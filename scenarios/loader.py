@@ -142,6 +142,7 @@ _ADDED: tuple[tuple[tuple[str, ...], Any], ...] = (
     (("vision", "redetect"), False),
     (("areas", "parking", "order"), "nearest"),
     (("areas", "parking", "hold"), False),
+    (("pathfinding", "start_near_oems"), "leave_freely"),
     (("pathfinding", "start_slack_px"), 2.0),
     (("targets", "routing"), "nearest"),
 )

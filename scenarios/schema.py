@@ -224,9 +224,10 @@ class Area(_Model):
 
 class ParkingArea(Area):
     slot_spacing_um: PositiveFloat = 700.0
-    order: Literal["nearest", "keep_open"] = Field(
-        "nearest", description="which free slot an OEM parks in: the nearest (the paper's), or "
-        "the nearest whose filling leaves every other free slot reachable")
+    order: Literal["nearest", "keep_open", "deep_first"] = Field(
+        "nearest", description="which free slot an OEM parks in: the nearest (the paper's), "
+        "the nearest whose filling leaves every other free slot reachable (keep_open), or of "
+        "those the farthest from the drop-off area (deep_first: the area fills from the back)")
     hold: bool = Field(
         False, description="a parked OEM keeps its light trap where it parked while it is seen "
         "inside the operating space, so that it does not drift into the way of the others "
@@ -265,6 +266,12 @@ class PathfindingConfig(_Model):
         2.0, description="a path from an OEM nearer a wall than its clearance radius may go "
         "this many map pixels nearer still (2: the paper loop's; 1: no nearer than the "
         "steering's look-ahead lets the OEM go, which frees OEMs stuck beside a wall)")
+    start_near_oems: Literal["leave_freely", "no_closer"] = Field(
+        "leave_freely", description="a path from an OEM that stands inside another OEM's disc "
+        "(closer than an OEM radius plus the clearance radius): planned as if that OEM were "
+        "not there (the paper loop's: the path may run through it, and the steering then "
+        "stops the OEM), or kept from getting any closer to it than the start is, less the "
+        "start slack (it leaves, it does not approach)")
     # The options of "prm_star" (kept from before planners were plug-ins):
     roadmap_milestones: Annotated[int, Field(ge=10)] = 3000
     connect_neighbours: Annotated[int, Field(ge=1)] = 12

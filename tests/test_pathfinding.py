@@ -98,3 +98,41 @@ def test_roadmap_depends_only_on_map_and_seed():
     assert np.array_equal(first.node_xy, second.node_xy)
     assert np.array_equal(first.edges, second.edges)
     assert not np.array_equal(first.node_xy, other.node_xy)
+
+
+def closest_approach_um(path: np.ndarray, centre: np.ndarray, step_um: float = 1.0) -> float:
+    gaps = []
+    for a, b in itertools.pairwise(path):
+        n = max(2, int(np.linalg.norm(b - a) / step_um) + 1)
+        gaps.append(np.linalg.norm(a + (b - a) * np.linspace(0, 1, n)[:, None] - centre, axis=1))
+    return float(np.concatenate(gaps).min())
+
+
+def test_a_path_from_inside_another_oem_s_disc_leaves_it_with_no_closer():
+    """An OEM 100 um from another (closer than the 50 um disc plus the 60 um clearance radius),
+    its goal straight behind that one: the paper's rule plans as if the other were not there
+    (its path may run at it, and the steering then stops the OEM); ``no_closer`` keeps every
+    path at least as far from the other as the start is, less the start slack (12 um)."""
+    canvas = np.zeros((300, 400), np.uint8)
+    canvas[:3, :] = canvas[-3:, :] = canvas[:, :3] = canvas[:, -3:] = 1
+    lm = LabeledMap.from_obstacles(canvas.astype(bool), RES)
+    planners = {}
+    for rule in ("leave_freely", "no_closer"):
+        planners[rule] = PRMStarPlanner(200, 12)  # sparse: the nearest milestones lie beyond
+        planners[rule].prepare(PlanningWorld(lm.clearance_um, RES, RADIUS, start_near_oems=rule),
+                               np.random.default_rng(3))
+    slack_um = 2 * RES  # PlanningWorld's default start_slack_px
+    approaches = {rule: [] for rule in planners}
+    for angle in np.linspace(0, 2 * np.pi, 12, endpoint=False):
+        direction = np.array([np.cos(angle), np.sin(angle)])
+        start = np.array([1200.0, 900.0])
+        other = start + 100.0 * direction
+        goal = start + 500.0 * direction
+        discs = Discs(other[None, :], np.array([50.0]))
+        for rule, planner in planners.items():
+            path = planner.plan(start, goal, discs)
+            assert path is not None, (rule, angle)
+            assert np.allclose(path[0], start) and np.allclose(path[-1], goal)
+            approaches[rule].append(closest_approach_um(path, other))
+    assert min(approaches["no_closer"]) >= 100.0 - slack_um - 1e-6
+    assert min(approaches["leave_freely"]) < 100.0 - slack_um  # it runs at the other OEM

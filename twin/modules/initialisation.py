@@ -53,7 +53,8 @@ def prepare(state: LoopState, projector: Projector, labeled_map: LabeledMap, oem
     state.planner.prepare(PlanningWorld(labeled_map.clearance_um, resolution,
                                         state.clearance_radius_um, state.oem_radius_um,
                                         sc.oems.max_speed_mm_s * 1e3,
-                                        sc.pathfinding.start_slack_px),
+                                        sc.pathfinding.start_slack_px,
+                                        sc.pathfinding.start_near_oems),
                           stream(seed, STREAM_ROADMAP))
     dropoff = Box.around(sc.areas.dropoff.center_mm, sc.areas.dropoff.size_mm)
     parking = Box.around(sc.areas.parking.center_mm, sc.areas.parking.size_mm)
@@ -75,10 +76,12 @@ def prepare(state: LoopState, projector: Projector, labeled_map: LabeledMap, oem
         targets_xy = np.asarray(sc.targets.positions_um, float).reshape(-1, 2)
     state.harvest = Harvest(len(oem_xy), targets_xy, dropoff, parking, slots,
                             sc.oems.cargo_capacity, state.clearance_radius_um, state.events)
-    if sc.areas.parking.order == "keep_open":
+    if sc.areas.parking.order in ("keep_open", "deep_first"):
+        deep_from = (np.array(sc.areas.dropoff.center_mm) * 1e3
+                     if sc.areas.parking.order == "deep_first" else None)
         state.harvest.slot_chooser = keep_open_chooser(
             lambda: state.map.clearance_um, state.map.resolution_um, state.clearance_radius_um,
-            slots)
+            slots, deep_from)
     mo = sc.moving_obstacles
     rng = stream(seed, STREAM_OBSTACLES)
     is_cell = rng.uniform(size=mo.count) < mo.cell_fraction

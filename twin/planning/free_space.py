@@ -85,10 +85,19 @@ class FreeSpace:
         return min(self.radius_um, self.world.clearance_at(start_um) - slack_um)
 
     def discs_apart_from(self, point_um: np.ndarray, discs: Discs) -> Discs:
-        """The discs that do not already cover ``point_um`` (an OEM inside one may leave it)."""
+        """The discs that a path from ``point_um`` must keep clear of: those that do not
+        cover it; of those that do (an OEM inside one may leave it), none with
+        ``world.start_near_oems = "leave_freely"``, and with ``"no_closer"`` each shrunk to
+        reach the point's distance less the start slack (leave, not approach)."""
         reach = discs.radius_um + self.radius_um
-        outside = np.linalg.norm(discs.xy_um - point_um, axis=1) >= reach
-        return Discs(discs.xy_um[outside], discs.radius_um[outside])
+        distance = np.linalg.norm(discs.xy_um - point_um, axis=1)
+        outside = distance >= reach
+        if self.world.start_near_oems != "no_closer":
+            return Discs(discs.xy_um[outside], discs.radius_um[outside])
+        slack_um = self.world.start_slack_px * self.resolution_um
+        radius = np.where(outside, discs.radius_um, distance - slack_um - self.radius_um)
+        kept = radius + self.radius_um > 0  # a disc reaching nowhere constrains nothing
+        return Discs(discs.xy_um[kept], radius[kept])
 
     def segments_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs, static_radius_um: float
                        ) -> np.ndarray:

@@ -5,7 +5,10 @@ the nearest slot is the pocket's mouth, and an OEM parked there walls in every s
 behind it. Here a slot is given only if, with it and every slot already given occupied
 (each a disc that no OEM centre may enter), the OEM can still reach it and every other
 free slot stays reachable from where the OEM is: a flood fill over the map's free space
-for OEM centres. Among such slots the nearest wins; if none qualifies, the nearest free slot.
+for OEM centres. Among such slots the nearest wins (``"keep_open"``), or the one farthest
+from where OEMs come from (``"deep_first"``: the drop-off area's centre; the area fills from
+the back, so that the last OEMs do not thread between rows of parked ones to a far corner);
+if none qualifies, the nearest free slot.
 """
 
 from __future__ import annotations
@@ -43,10 +46,12 @@ def reachable_from(free: np.ndarray, resolution_um: float, start_um: np.ndarray,
 
 
 def keep_open_chooser(clearance_now: Callable[[], np.ndarray], resolution_um: float,
-                      clearance_radius_um: float, slots_xy_um: np.ndarray) -> SlotChooser:
+                      clearance_radius_um: float, slots_xy_um: np.ndarray,
+                      deep_from_um: np.ndarray | None = None) -> SlotChooser:
     """A chooser ``(free slots, given slots, OEM position) -> slot`` on the map's clearance
-    (``clearance_now()``, read at each call: with vision the map grows). A parked OEM closes a disc of two
-    clearance radii around its slot to the other OEMs' centres."""
+    (``clearance_now()``, read at each call: with vision the map grows). A parked OEM closes a
+    disc of two clearance radii around its slot to the other OEMs' centres. Candidates are
+    tried nearest the OEM first, or with ``deep_from_um`` farthest from that point first."""
 
     def reaches(region: np.ndarray, xy_um: np.ndarray) -> bool:
         cell = _cell(xy_um, resolution_um, region.shape)
@@ -56,9 +61,11 @@ def keep_open_chooser(clearance_now: Callable[[], np.ndarray], resolution_um: fl
         centres_free = clearance_now() >= clearance_radius_um
         by_distance = free[np.argsort(np.linalg.norm(slots_xy_um[free] - xy_um, axis=1),
                                       kind="stable")]
+        candidates = by_distance if deep_from_um is None else free[np.argsort(
+            -np.linalg.norm(slots_xy_um[free] - deep_from_um, axis=1), kind="stable")]
         closed = 2 * clearance_radius_um
         now = reachable_from(centres_free, resolution_um, xy_um, slots_xy_um[given], closed)
-        for slot in map(int, by_distance):
+        for slot in map(int, candidates):
             if not reaches(now, slots_xy_um[slot]):
                 continue
             after = reachable_from(centres_free, resolution_um, xy_um,

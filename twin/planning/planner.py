@@ -63,7 +63,8 @@ class PlanningWorld:
     multi-OEM interface keeps two OEMs ``radius_um + oem_disc_radius_um`` apart).
     ``max_speed_um_s``: what a multi-OEM planner may assume for its timing.
     ``start_slack_px``: how much nearer to a wall than its start a path from an OEM already
-    closer than ``radius_um`` may go (pixels of the map).
+    closer than ``radius_um`` may go (pixels of the map). ``start_near_oems``: how a path
+    treats the discs that already cover its start (``FreeSpace.discs_apart_from``).
     """
 
     clearance_um: np.ndarray
@@ -72,6 +73,7 @@ class PlanningWorld:
     oem_disc_radius_um: float = -1.0  # below zero: radius_um
     max_speed_um_s: float = 100.0
     start_slack_px: float = 2.0
+    start_near_oems: str = "leave_freely"  # or "no_closer"
 
     def __post_init__(self) -> None:
         if self.oem_disc_radius_um < 0:
