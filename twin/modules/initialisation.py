@@ -77,11 +77,11 @@ def prepare(state: LoopState, projector: Projector, labeled_map: LabeledMap, oem
     state.harvest = Harvest(len(oem_xy), targets_xy, dropoff, parking, slots,
                             sc.oems.cargo_capacity, state.clearance_radius_um, state.events)
     if sc.areas.parking.order in ("keep_open", "deep_first"):
-        deep_from = (np.array(sc.areas.dropoff.center_mm) * 1e3
-                     if sc.areas.parking.order == "deep_first" else None)
+        deep = sc.areas.parking.order == "deep_first"
         state.harvest.slot_chooser = keep_open_chooser(
             lambda: state.map.clearance_um, state.map.resolution_um, state.clearance_radius_um,
-            slots, deep_from)
+            slots, np.array(sc.areas.dropoff.center_mm) * 1e3 if deep else None,
+            state.oem_radius_um + 2 * state.clearance_radius_um if deep else None)
     mo = sc.moving_obstacles
     rng = stream(seed, STREAM_OBSTACLES)
     is_cell = rng.uniform(size=mo.count) < mo.cell_fraction

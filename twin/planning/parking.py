@@ -7,8 +7,13 @@ behind it. Here a slot is given only if, with it and every slot already given oc
 free slot stays reachable from where the OEM is: a flood fill over the map's free space
 for OEM centres. Among such slots the nearest wins (``"keep_open"``), or the one farthest
 from where OEMs come from (``"deep_first"``: the drop-off area's centre; the area fills from
-the back, so that the last OEMs do not thread between rows of parked ones to a far corner);
-if none qualifies, the nearest free slot.
+the back, so that the last OEMs do not thread between rows of parked ones to a far corner;
+and a parked OEM closes a disc of an OEM radius and two clearance radii, so that a gap
+counts as open only where a passing OEM keeps the planner's distance with a clearance
+radius to spare: a diagonal gap between slots 500 um apart is then closed; and an OEM
+standing where no centre may be, beside a speck of debris, is filled from the nearest open
+cell within a clearance radius, instead of every slot counting as out of reach); if none
+qualifies, the nearest free slot.
 """
 
 from __future__ import annotations
@@ -29,15 +34,26 @@ def _cell(xy_um: np.ndarray, resolution_um: float, shape: tuple[int, ...]) -> tu
 
 
 def reachable_from(free: np.ndarray, resolution_um: float, start_um: np.ndarray,
-                   blocked_um: np.ndarray, blocked_radius_um: float) -> np.ndarray:
+                   blocked_um: np.ndarray, blocked_radius_um: float,
+                   start_reach_um: float = 0.0) -> np.ndarray:
     """The cells (bool, as ``free``) reachable from ``start_um`` through ``free`` cells
-    (8-connected) with discs of ``blocked_radius_um`` around ``blocked_um`` (k, 2) closed."""
+    (8-connected) with discs of ``blocked_radius_um`` around ``blocked_um`` (k, 2) closed.
+    A start on a closed cell (an OEM pushed near a speck of debris) starts from the nearest
+    open cell within ``start_reach_um`` instead; with none, nothing is reachable."""
     grid = free.astype(np.uint8)
     radius_px = int(np.ceil(blocked_radius_um / resolution_um))
     for x, y in np.asarray(blocked_um, float).reshape(-1, 2):
         centre = (int(x // resolution_um), int(y // resolution_um))
         cv2.circle(grid, centre, radius_px, 0, -1)
     start = _cell(np.asarray(start_um, float), resolution_um, grid.shape)
+    if start is not None and not grid[start] and start_reach_um > 0:
+        reach = int(np.ceil(start_reach_um / resolution_um))
+        r0, c0 = max(start[0] - reach, 0), max(start[1] - reach, 0)
+        rows, cols = np.nonzero(grid[r0:start[0] + reach + 1, c0:start[1] + reach + 1])
+        gaps = np.hypot(rows + r0 - start[0], cols + c0 - start[1])
+        if len(gaps) and gaps.min() <= reach:
+            k = int(np.argmin(gaps))  # row-major first of the nearest: deterministic
+            start = (int(rows[k] + r0), int(cols[k] + c0))
     if start is None or not grid[start]:
         return np.zeros(free.shape, bool)
     mask = np.zeros((grid.shape[0] + 2, grid.shape[1] + 2), np.uint8)
@@ -47,11 +63,16 @@ def reachable_from(free: np.ndarray, resolution_um: float, start_um: np.ndarray,
 
 def keep_open_chooser(clearance_now: Callable[[], np.ndarray], resolution_um: float,
                       clearance_radius_um: float, slots_xy_um: np.ndarray,
-                      deep_from_um: np.ndarray | None = None) -> SlotChooser:
+                      deep_from_um: np.ndarray | None = None,
+                      closed_radius_um: float | None = None) -> SlotChooser:
     """A chooser ``(free slots, given slots, OEM position) -> slot`` on the map's clearance
     (``clearance_now()``, read at each call: with vision the map grows). A parked OEM closes a
-    disc of two clearance radii around its slot to the other OEMs' centres. Candidates are
-    tried nearest the OEM first, or with ``deep_from_um`` farthest from that point first."""
+    disc of ``closed_radius_um`` (default two clearance radii) around its slot to the other
+    OEMs' centres. Candidates are tried nearest the OEM first, or with ``deep_from_um``
+    farthest from that point first."""
+    closed = 2 * clearance_radius_um if closed_radius_um is None else closed_radius_um
+    # deep_first also starts the fill from the nearest open cell within a clearance radius
+    start_reach = 0.0 if deep_from_um is None else clearance_radius_um
 
     def reaches(region: np.ndarray, xy_um: np.ndarray) -> bool:
         cell = _cell(xy_um, resolution_um, region.shape)
@@ -63,13 +84,13 @@ def keep_open_chooser(clearance_now: Callable[[], np.ndarray], resolution_um: fl
                                       kind="stable")]
         candidates = by_distance if deep_from_um is None else free[np.argsort(
             -np.linalg.norm(slots_xy_um[free] - deep_from_um, axis=1), kind="stable")]
-        closed = 2 * clearance_radius_um
-        now = reachable_from(centres_free, resolution_um, xy_um, slots_xy_um[given], closed)
+        now = reachable_from(centres_free, resolution_um, xy_um, slots_xy_um[given], closed,
+                             start_reach)
         for slot in map(int, candidates):
             if not reaches(now, slots_xy_um[slot]):
                 continue
             after = reachable_from(centres_free, resolution_um, xy_um,
-                                   slots_xy_um[np.append(given, slot)], closed)
+                                   slots_xy_um[np.append(given, slot)], closed, start_reach)
             if all(reaches(after, slots_xy_um[other]) for other in by_distance if other != slot):
                 return slot
         return int(by_distance[0])
