@@ -4,8 +4,7 @@ Owns the movable-object arrays and advances them in place (it is the only
 writer between the other modules' updates, and the 500 Hz loop cannot afford a
 copy); shows the OEMs' light patterns through the projector: those inside the
 operating space, of OEMs seen and still active (or parked and held:
-``areas.parking.hold``). Runs on the control thread and
-never waits for another module.
+``areas.parking.hold``). Runs on the control thread and never waits for another module.
 
 In simulated time the scheduler hands it runs of ticks with nothing else due
 in between (:meth:`KinematicsModule.step_ticks`): the kernel advances all of

@@ -5,15 +5,19 @@ the nearest slot is the pocket's mouth, and an OEM parked there walls in every s
 behind it. Here a slot is given only if, with it and every slot already given occupied
 (each a disc that no OEM centre may enter), the OEM can still reach it and every other
 free slot stays reachable from where the OEM is: a flood fill over the map's free space
-for OEM centres. Among such slots the nearest wins (``"keep_open"``), or the one farthest
-from where OEMs come from (``"deep_first"``: the drop-off area's centre; the area fills from
-the back, so that the last OEMs do not thread between rows of parked ones to a far corner;
-and a parked OEM closes a disc of an OEM radius and two clearance radii, so that a gap
-counts as open only where a passing OEM keeps the planner's distance with a clearance
-radius to spare: a diagonal gap between slots 500 um apart is then closed; and an OEM
-standing where no centre may be, beside a speck of debris, is filled from the nearest open
-cell within a clearance radius, instead of every slot counting as out of reach); if none
-qualifies, the nearest free slot.
+for OEM centres. Among such slots:
+
+* ``"keep_open"``: the nearest wins; a parked OEM closes a disc of two clearance radii.
+* ``"deep_first"``, for crowded areas: the one farthest from where OEMs come from (the
+  drop-off area's centre) wins, so that the area fills from the back and the last OEMs do
+  not thread between rows of parked ones to a far corner; a parked OEM closes a disc of an
+  OEM radius and two clearance radii, so that a gap counts as open only where a passing
+  OEM keeps the planner's distance with a clearance radius to spare (the diagonal gap
+  between slots 500 um apart is then closed); and an OEM standing where no centre may be,
+  beside a speck of debris, is filled from the nearest open cell within a clearance radius
+  (keep_open finds every slot out of reach there).
+
+If none qualifies, the nearest free slot.
 """
 
 from __future__ import annotations
