@@ -1,4 +1,4 @@
-"""Parking slots in an order that never closes the way to an empty one (``order = "keep_open"``).
+"""Parking slots in an order that never closes the way to an empty one (``areas.parking.order``).
 
 The paper's loop sends an OEM to the nearest free slot. In a parking pocket one OEM wide,
 the nearest slot is the pocket's mouth, and an OEM parked there walls in every slot
