@@ -32,6 +32,7 @@ from hardware.interfaces import (
     checked_patterns,
 )
 
+_FRAMES_IN_FLIGHT = 2  # frames that may have begun before the scene moved, not yet arrived
 _POLL_S = 0.002
 
 
@@ -67,8 +68,11 @@ def require_labels(core: Any, labels: dict[str, str], source: str) -> None:
 class MMCamera(Camera):
     """Frames of a continuous sequence acquisition: ``snap`` gives the newest frame that it
     has not given before, waiting for one at most ``timeout_s``. After ``scene_moved()`` (the
-    stage came to rest) it waits for the second frame to complete after that, since the
-    frame in progress then began while the stage still moved."""
+    stage came to rest, the projector or a filter changed) it waits for the third frame to
+    arrive after the newest one then: the next two may have begun before (one exposed while
+    the one before it is read out, as sCMOS cameras overlap them; the twin's renderer under
+    load lags the same way: with the second frame, one calibration frame of eight under a
+    heavy load still showed the stage before its move had ended)."""
 
     def __init__(self, core: Any, label: str, clock_s: Callable[[], float], timeout_s: float) -> None:
         self._core = core
@@ -95,7 +99,7 @@ class MMCamera(Camera):
         with self._lock:
             self._ensure_running()
             deadline = time.monotonic() + self._timeout_s
-            wanted = max(self._last_number + 1, self._moved_number + 2)
+            wanted = max(self._last_number + 1, self._moved_number + _FRAMES_IN_FLIGHT + 1)
             while True:
                 self._drain()
                 if self._newest is not None and int(self._newest[1].get("ImageNumber", -1)) >= wanted:
