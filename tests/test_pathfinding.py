@@ -112,7 +112,8 @@ def test_a_path_from_inside_another_oem_s_disc_leaves_it_with_no_closer():
     """An OEM 100 um from another (closer than the 50 um disc plus the 60 um clearance radius),
     its goal straight behind that one: the paper's rule plans as if the other were not there
     (its path may run at it, and the steering then stops the OEM); ``no_closer`` keeps every
-    path at least as far from the other as the start is, less the start slack (12 um)."""
+    path at least as far from the other as the start is, less the start slack (12 um); a
+    disc that is not an OEM (``Discs.oem``) it leaves freely, as the paper's rule does."""
     canvas = np.zeros((300, 400), np.uint8)
     canvas[:3, :] = canvas[-3:, :] = canvas[:, :3] = canvas[:, -3:] = 1
     lm = LabeledMap.from_obstacles(canvas.astype(bool), RES)
@@ -128,11 +129,15 @@ def test_a_path_from_inside_another_oem_s_disc_leaves_it_with_no_closer():
         start = np.array([1200.0, 900.0])
         other = start + 100.0 * direction
         goal = start + 500.0 * direction
-        discs = Discs(other[None, :], np.array([50.0]))
+        oem = Discs(other[None, :], np.array([50.0]), np.array([True]))
         for rule, planner in planners.items():
-            path = planner.plan(start, goal, discs)
+            path = planner.plan(start, goal, oem)
             assert path is not None, (rule, angle)
             assert np.allclose(path[0], start) and np.allclose(path[-1], goal)
             approaches[rule].append(closest_approach_um(path, other))
+        # a wandering cell there instead moves on by itself: no_closer leaves it freely too
+        cell = Discs(other[None, :], np.array([50.0]))
+        assert np.array_equal(planners["no_closer"].plan(start, goal, cell),
+                              planners["leave_freely"].plan(start, goal, cell))
     assert min(approaches["no_closer"]) >= 100.0 - slack_um - 1e-6
     assert min(approaches["leave_freely"]) < 100.0 - slack_um  # it runs at the other OEM

@@ -72,7 +72,7 @@ class PathfindingModule:
     def _others(self, snapshot: PathfindingSnapshot, oems: list[int]) -> Discs:
         radius = self.state.oem_radius_um
         xy = snapshot.oem_xy[oems].reshape(-1, 2)
-        return snapshot.moving.plus(Discs(xy, np.full(len(xy), radius)))
+        return snapshot.moving.plus(Discs(xy, np.full(len(xy), radius), np.ones(len(xy), bool)))
 
     def _plan_each(self, planner: SingleOEMPlanner, snapshot: PathfindingSnapshot,
                    reasons: dict[int, str]) -> dict[int, np.ndarray | None]:

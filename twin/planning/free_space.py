@@ -87,17 +87,19 @@ class FreeSpace:
     def discs_apart_from(self, point_um: np.ndarray, discs: Discs) -> Discs:
         """The discs that a path from ``point_um`` must keep clear of: those that do not
         cover it; of those that do (an OEM inside one may leave it), none with
-        ``world.start_near_oems = "leave_freely"``, and with ``"no_closer"`` each shrunk to
-        reach the point's distance less the start slack (leave, not approach)."""
+        ``world.start_near_oems = "leave_freely"``, and with ``"no_closer"`` each OEM disc
+        (``Discs.oem``) shrunk to reach the point's distance less the start slack (leave,
+        not approach; a wandering cell moves on by itself, so it is left freely)."""
         reach = discs.radius_um + self.radius_um
         distance = np.linalg.norm(discs.xy_um - point_um, axis=1)
         outside = distance >= reach
         if self.world.start_near_oems != "no_closer":
             return Discs(discs.xy_um[outside], discs.radius_um[outside])
         slack_um = self.world.start_slack_px * self.resolution_um
+        oem = discs.is_oem()
         radius = np.where(outside, discs.radius_um, distance - slack_um - self.radius_um)
-        kept = radius + self.radius_um > 0  # a disc reaching nowhere constrains nothing
-        return Discs(discs.xy_um[kept], radius[kept])
+        kept = outside | (oem & (radius + self.radius_um > 0))  # reaching nowhere: no bound
+        return Discs(discs.xy_um[kept], radius[kept], oem[kept])
 
     def segments_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs, static_radius_um: float
                        ) -> np.ndarray:

@@ -35,10 +35,13 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Discs:
-    """Obstacle discs seen by a planner: centres (n, 2) um and radii (n,) um."""
+    """Obstacle discs seen by a planner: centres (n, 2) um and radii (n,) um; ``oem`` (n,)
+    bool marks the discs that are the loop's other OEMs (None: none is), the rest being
+    cells and debris that wander."""
 
     xy_um: np.ndarray
     radius_um: np.ndarray
+    oem: np.ndarray | None = None
 
     @staticmethod
     def empty() -> Discs:
@@ -47,9 +50,15 @@ class Discs:
     def __len__(self) -> int:
         return len(self.xy_um)
 
+    def is_oem(self) -> np.ndarray:
+        """(n,) bool: which discs are OEMs."""
+        return np.zeros(len(self.xy_um), bool) if self.oem is None else np.asarray(self.oem, bool)
+
     def plus(self, other: Discs) -> Discs:
+        oem = None if self.oem is None and other.oem is None else np.concatenate(
+            [self.is_oem(), other.is_oem()])
         return Discs(np.vstack([self.xy_um, other.xy_um]),
-                     np.concatenate([self.radius_um, other.radius_um]))
+                     np.concatenate([self.radius_um, other.radius_um]), oem)
 
 
 @dataclass(frozen=True)
