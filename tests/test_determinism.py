@@ -55,7 +55,7 @@ def test_timing_is_kept_out_of_the_result(records):
 # them alters what the simulation computes: say why in its commit and re-measure the README's
 # tables, then record the new hashes here. (Speed work must leave them alone.)
 SMOKE_SEED_0_SHA256 = {
-    "result.json": "355e3f8066daf32c306ce45bb164a4935d8f493cd07c6274d005f3246ea7353e",
+    "result.json": "444b711f6bf173456882c916e747b6c052f5b81ecb6e9d959eed1c301ea31f87",
     "events.jsonl": "bbcb4a1db2aadd01722fa1d66ed70e7350d549694f978bc071d1749b3bc5a9c3",
     "trajectories.csv": "f62a4eec69db13e19990d7f2dc8c38c16cde2ab349f152d5f51b3c9c55f1fc81",
 }

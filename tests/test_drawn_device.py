@@ -2,6 +2,7 @@
 ``oems.start_um``, ``targets.positions_um``): the maps that the deadlock tests need."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -179,6 +180,12 @@ def test_in_a_one_oem_corridor_the_paper_s_planner_deadlocks_and_prioritized_pla
     paper = outcomes["prm_star"]
     assert [o["failure_cause"] for o in paper["oems"]].count("unreachable_destination") == 1
     assert paper["metrics"]["time_s"] > 240  # the stall timeout passed first
+    # the record says why its path queries failed: the OEM's start, its goal or the roadmap,
+    # and the phase of its task then; the reasons add up to the failures
+    reasons = paper["pathfinding"]["failure_reasons"]
+    assert sum(reasons.values()) == paper["pathfinding"]["failures"] > 0
+    assert all(re.fullmatch(r"(start|goal|graph|none):(to_target|to_dropoff|to_parking)", key)
+               for key in reasons), reasons
     together = outcomes["prioritized"]
     assert together["metrics"]["task_success_rate"] == 100.0
     assert together["metrics"]["time_s"] < 0.25 * paper["metrics"]["time_s"]

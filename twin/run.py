@@ -464,10 +464,13 @@ def _result(scenario: Scenario, seed: int, controller: Controller, rig: Simulate
 
 
 def _pathfinding_record(scenario: Scenario, controller: Controller) -> dict[str, Any]:
-    """Queries and failures; the planner and its options when they are not the paper's PRM*
-    (records of the paper's planner stay as they were before planners were plug-ins)."""
-    section: dict[str, Any] = {"queries": controller.state.query_count,
-                               "failures": controller.state.query_failures}
+    """Queries, failures and the failures by reason (``REASON:PHASE``: the planner's
+    ``last_failure``, "start", "goal", "graph" or "none", and the OEM's task phase); the
+    planner and its options when they are not the paper's PRM* (records of the paper's
+    planner stay as they were before planners were plug-ins)."""
+    state = controller.state
+    section: dict[str, Any] = {"queries": state.query_count, "failures": state.query_failures,
+                               "failure_reasons": dict(sorted(state.failure_kinds.items()))}
     config = scenario.pathfinding
     if config.planner != "prm_star" or config.planner_options:
         section["planner"] = config.planner
