@@ -470,7 +470,7 @@ def _pathfinding_record(scenario: Scenario, controller: Controller) -> dict[str,
     planner stay as they were before planners were plug-ins)."""
     state = controller.state
     section: dict[str, Any] = {"queries": state.query_count, "failures": state.query_failures,
-                               "failure_reasons": dict(sorted(state.failure_kinds.items()))}
+                               "failure_reasons": dict(sorted(state.failure_reasons.items()))}
     config = scenario.pathfinding
     if config.planner != "prm_star" or config.planner_options:
         section["planner"] = config.planner

@@ -98,7 +98,7 @@ class LoopState:
         # Counters for the run record.
         self.query_count = 0
         self.query_failures = 0
-        self.failure_kinds: dict[str, int] = {}  # failed path queries by "REASON:PHASE"
+        self.failure_reasons: dict[str, int] = {}  # failed path queries by "REASON:PHASE"
         self.stage_moves = 0
         self.servo_restarts = 0
         self.stage_generation = 0  # +1 at every stage move: observations before it are stale

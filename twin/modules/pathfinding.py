@@ -59,7 +59,7 @@ class PathfindingModule:
                 state.query_count += 1
                 if path is None:
                     state.query_failures += 1
-                    state.failure_kinds[failures[i]] = state.failure_kinds.get(failures[i], 0) + 1
+                    state.failure_reasons[failures[i]] = state.failure_reasons.get(failures[i], 0) + 1
                     continue
                 task = state.harvest.tasks[i]
                 if not task.active or not np.array_equal(task.destination_um, snapshot.goals[i][0]):
