@@ -108,3 +108,29 @@ def test_an_oem_lost_behind_debris_is_found_again_instead_of_failed(tmp_path):
     oem0 = rows[rows[:, 1] == 0]
     then, last = oem0[oem0[:, 0] == 43.0][0], oem0[-1]
     assert last[0] >= 46 and np.hypot(*(last[2:4] - then[2:4])) > 100  # debris gone, it goes on
+
+
+def test_an_oem_found_again_is_not_stitched_into_the_map_as_an_obstacle(tmp_path):
+    """While debris lies against OEM 0's rim (the fault above) the detector misses it and
+    vision.redetect finds it; its own dark body in the frame is no obstacle in M either (had
+    it been stitched in, every path from where it stands would start inside an obstacle)."""
+    from scenarios import load_scenario
+    from tests.conftest import scenario_file
+    from twin.grid import with_overrides
+    from twin.run import assemble
+
+    path = scenario_file(tmp_path, "smoke", '\n[[faults]]\nkind = "debris_on_oem"\noem = 0\n'
+                         "at_s = 31.0\nduration_s = 12.0\n",
+                         perception='"vision"', calibration='"truth"')
+    scenario = with_overrides(load_scenario(path), {"vision.redetect": True})
+    scheduler, _rig, controller, _, _ = assemble(scenario, 0)
+    scheduler.run(40.0)
+    state = controller.state
+    assert [e for e in state.events.rows if e["event"] == "redetected" and e["t_s"] >= 39.5], \
+        "OEM 0 is not being found again at 40 s: the test no longer tests what it says"
+    stitcher = controller.vision.stitcher
+    rows, cols = stitcher.obstacles.shape
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    centre = (state.oem_xy[0] - stitcher.origin_um) / stitcher.resolution_um - 0.5
+    body = np.hypot(xx - centre[0], yy - centre[1]) <= state.oem_radius_um / stitcher.resolution_um
+    assert not stitcher.obstacles[body].any()

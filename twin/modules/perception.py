@@ -144,7 +144,8 @@ class VisionPerceptionModule:
                 theta[track] = observation.theta_rad[detection]
                 seen[track] = True
         recovered = self._redetect(observation, snapshot, seen, xy, theta, now_s)
-        window = vision.stitch(observation)
+        # an OEM found again is no obstacle either: stitched, its own body would close its way
+        window = vision.stitch(observation, xy[recovered])
         patch = vision.stitcher.clearance_patch(self.state.map.clearance_um, window,
                                                 margin_um=4 * self.state.clearance_radius_um)
         for listener in self.listeners:

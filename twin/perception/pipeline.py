@@ -79,9 +79,13 @@ class VisionPerception:
     def close(self) -> None:
         self.analysis.close()
 
-    def stitch(self, observation: Observation) -> tuple[int, int, int, int]:
-        """Write the observation's labeled frame into M; its OEMs are not obstacles."""
-        return self.stitcher.integrate(observation.labeled, observation.axis_um, observation.xy_um,
+    def stitch(self, observation: Observation, also_oems_um: np.ndarray | None = None
+               ) -> tuple[int, int, int, int]:
+        """Write the observation's labeled frame into M; its OEMs, and the OEMs at
+        ``also_oems_um`` ((k, 2) map um: found in the frame by other means), are not obstacles."""
+        oems = observation.xy_um if also_oems_um is None else \
+            np.vstack([observation.xy_um, np.asarray(also_oems_um, float).reshape(-1, 2)])
+        return self.stitcher.integrate(observation.labeled, observation.axis_um, oems,
                                        self.clear_radius_um)
 
     def overexposed_share(self, observation: Observation, xy_um: np.ndarray) -> float:
