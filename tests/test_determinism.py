@@ -94,3 +94,21 @@ def test_snapshots_are_byte_identical_across_processes(tmp_path):
                        capture_output=True, text=True, env=env, timeout=600, check=True)
     for name in ("frame.tif", "truth.json"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+
+
+def test_a_run_looked_at_on_the_way_gives_the_record_of_a_run_from_the_start(tmp_path):
+    """run_scenario(assembled=...) goes on from where an assembled run stands: stopping at a
+    time that is no module's tick (7.3 s) and going on changes no byte of the record."""
+    from scenarios import load_scenario
+    from twin.run import assemble, run_scenario
+
+    scenario = load_scenario("smoke")
+    run_scenario(scenario, 0, tmp_path / "straight", time_limit_s=40.0)
+    parts = assemble(scenario, 0)
+    parts[0].run(7.3)
+    assert parts[0].now_s() == 7.3
+    run_scenario(scenario, 0, tmp_path / "paused", time_limit_s=40.0, assembled=parts)
+    del parts
+    for name in (*FILES, "map.json"):
+        assert (tmp_path / "straight" / name).read_bytes() == \
+            (tmp_path / "paused" / name).read_bytes(), name

@@ -5,38 +5,54 @@ from __future__ import annotations
 import gc
 
 import numpy as np
+import pytest
 
 from scenarios import load_scenario
 from twin.run import assemble, run_scenario
 
 
-def test_vision_runs_without_the_ground_truth_sensor():
+@pytest.fixture(scope="module")
+def vision_run():
+    """paper-on-device seed 2 with vision: what the loop holds after 5 s (the survey), then the
+    run's record at 60 s (one run, looked at on the way)."""
     scenario = load_scenario("paper-on-device").model_copy(update={"perception": "vision"})
-    scheduler, rig, controller, _, _ = assemble(scenario, 1)
+    parts = assemble(scenario, 2)
+    scheduler, rig, controller, _, _ = parts
     assert rig is not None
-    assert controller.devices.pose_sensor is None and controller.devices.camera is rig.camera
     scheduler.run(5.0)
+    survey = {"pose_sensor": controller.devices.pose_sensor,
+              "camera_is_the_rigs": controller.devices.camera is rig.camera,
+              "map": controller.state.map.obstacles.copy(),
+              "map_resolution_um": controller.state.map.resolution_um,
+              "device_obstacles": rig.device.obstacles.copy(),
+              "device_resolution_um": rig.device.resolution_um,
+              "tracked": len(controller.state.oem_xy), "oems": scenario.oems.count}
+    record = run_scenario(scenario, 2, time_limit_s=60.0, assembled=parts)
+    del parts, scheduler, rig, controller
+    gc.collect()
+    return survey, record
+
+
+def test_vision_runs_without_the_ground_truth_sensor(vision_run):
+    survey, _ = vision_run
+    assert survey["pose_sensor"] is None and survey["camera_is_the_rigs"]
     # The survey stitched M from frames: it holds the device's edge band, as the truth does.
-    m = controller.state.map.obstacles
-    edge = rig.device.obstacles.copy()
+    m = survey["map"]
+    edge = survey["device_obstacles"]
     edge[30:-30, 30:-30] = False  # the outer band only
     rows, cols = np.nonzero(edge)
-    device_um = (np.column_stack([cols, rows]) + 0.5) * rig.device.resolution_um
+    device_um = (np.column_stack([cols, rows]) + 0.5) * survey["device_resolution_um"]
     # the map has the camera's axes, the same as the device's here (no camera rotation)
-    index = np.floor(device_um / controller.state.map.resolution_um).astype(int)
+    index = np.floor(device_um / survey["map_resolution_um"]).astype(int)
     inside = (index[:, 0] < m.shape[1]) & (index[:, 1] < m.shape[0])
     assert inside.mean() > 0.95
     found_edge = m[index[inside, 1], index[inside, 0]].mean()
     assert found_edge > 0.2  # the Laplacian marks the band's borders
-    assert len(controller.state.oem_xy) == scenario.oems.count
-    del scheduler, rig, controller
-    gc.collect()
+    assert survey["tracked"] == survey["oems"]
 
 
-def test_paper_on_device_with_vision_tracks_its_oems():
-    scenario = load_scenario("paper-on-device").model_copy(update={"perception": "vision"})
-    record = run_scenario(scenario, 2, time_limit_s=60.0)
-    gc.collect()
+def test_paper_on_device_with_vision_tracks_its_oems(vision_run):
+    _, record = vision_run
     vision = record["vision"]
     assert vision["cycles"] >= 400  # 8 Hz for most of a minute
     assert vision["tracking_accuracy"] >= 90.0
@@ -70,36 +86,55 @@ def test_glare_around_a_lost_oem_makes_it_non_observable():
     assert vision.overexposed_share(observation, centre + [800.0, 0.0]) == 0.0
 
 
-def test_an_oem_lost_behind_debris_is_found_again_instead_of_failed(tmp_path):
-    """From 31 s to 43 s debris lies against OEM 0's rim (an injected fault): the detector's
-    blob for it merges with the debris. When the stage comes to serve it (36.6 s), the paper's
-    loop decides that it left the field (the rig's truth refutes it); with vision.redetect the
-    loop finds it by its template around its last pose in every frame, and it goes on."""
+@pytest.fixture(scope="module")
+def debris_runs(tmp_path_factory):
+    """smoke with vision, seed 0, to 48 s: from 31 s to 43 s debris lies against OEM 0's rim
+    (an injected fault). For each vision.redetect: (result, events, trajectory rows); with
+    redetect also M around OEM 0 at 40 s, while it is being found again."""
     import json
-    import subprocess
-    import sys
 
     from tests.conftest import scenario_file
+    from twin.grid import with_overrides
 
-    scenario = scenario_file(tmp_path, "smoke", '\n[[faults]]\nkind = "debris_on_oem"\noem = 0\n'
-                             "at_s = 31.0\nduration_s = 12.0\n")
-    runs = {}
-    for redetect in ("false", "true"):
-        out = tmp_path / redetect
-        result = subprocess.run(
-            [sys.executable, "-m", "twin.cli", "run", str(scenario), "--perception", "vision",
-             "--calibration", "truth", "--time-limit-s", "48", "--set",
-             f"vision.redetect={redetect}", "--out", str(out), "--quiet"],
-            capture_output=True, text=True, timeout=600, check=False)
-        assert result.returncode == 0, result.stderr
+    base = tmp_path_factory.mktemp("debris")
+    path = scenario_file(base, "smoke", '\n[[faults]]\nkind = "debris_on_oem"\noem = 0\n'
+                         "at_s = 31.0\nduration_s = 12.0\n",
+                         perception='"vision"', calibration='"truth"')
+    runs, at_40_s = {}, {}
+    for redetect in (False, True):
+        scenario = with_overrides(load_scenario(path), {"vision.redetect": redetect})
+        out = base / str(redetect)
+        parts = assemble(scenario, 0)
+        if redetect:
+            scheduler, _rig, controller, _, _ = parts
+            scheduler.run(40.0)
+            state, stitcher = controller.state, controller.vision.stitcher
+            at_40_s = {"redetected_lately": [e for e in state.events.rows if e["event"] == "redetected"
+                                             and e["t_s"] >= 39.5],
+                       "obstacles": stitcher.obstacles.copy(), "origin_um": stitcher.origin_um.copy(),
+                       "resolution_um": stitcher.resolution_um, "oem_um": state.oem_xy[0].copy(),
+                       "radius_um": state.oem_radius_um}
+            del scheduler, _rig, controller, state, stitcher
+        record = run_scenario(scenario, 0, out, time_limit_s=48.0, assembled=parts)
+        del parts
+        gc.collect()
         events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
         rows = np.loadtxt(out / "trajectories.csv", delimiter=",", skiprows=1)
-        runs[redetect] = (json.loads((out / "result.json").read_text()), events, rows)
-    record, events, _ = runs["false"]
+        runs[redetect] = (record, events, rows)
+    return runs, at_40_s
+
+
+def test_an_oem_lost_behind_debris_is_found_again_instead_of_failed(debris_runs):
+    """The detector's blob for OEM 0 merges with the debris. When the stage comes to serve it
+    (36.6 s), the paper's loop decides that it left the field (the rig's truth refutes it);
+    with vision.redetect the loop finds it by its template around its last pose in every
+    frame, and it goes on."""
+    runs, _ = debris_runs
+    record, events, _ = runs[False]
     lost = [e for e in events if e["event"] == "failure" and e["oem"] == 0]
     assert [(e["cause"], e["t_s"] < 48) for e in lost] == [("oem_out_of_fov", True)]
     assert record["metrics"]["out_of_fov_confirmed"] == {"confirmed": 0, "decided": 1}
-    record, events, rows = runs["true"]
+    record, events, rows = runs[True]
     assert not [e for e in events if e["event"] == "failure" and e["t_s"] < 48]
     found = [e["t_s"] for e in events if e["event"] == "redetected"]
     assert len(found) > 20 and all(31 <= t < 43 for t in found)
@@ -110,27 +145,16 @@ def test_an_oem_lost_behind_debris_is_found_again_instead_of_failed(tmp_path):
     assert last[0] >= 46 and np.hypot(*(last[2:4] - then[2:4])) > 100  # debris gone, it goes on
 
 
-def test_an_oem_found_again_is_not_stitched_into_the_map_as_an_obstacle(tmp_path):
+def test_an_oem_found_again_is_not_stitched_into_the_map_as_an_obstacle(debris_runs):
     """While debris lies against OEM 0's rim (the fault above) the detector misses it and
     vision.redetect finds it; its own dark body in the frame is no obstacle in M either (had
     it been stitched in, every path from where it stands would start inside an obstacle)."""
-    from scenarios import load_scenario
-    from tests.conftest import scenario_file
-    from twin.grid import with_overrides
-    from twin.run import assemble
-
-    path = scenario_file(tmp_path, "smoke", '\n[[faults]]\nkind = "debris_on_oem"\noem = 0\n'
-                         "at_s = 31.0\nduration_s = 12.0\n",
-                         perception='"vision"', calibration='"truth"')
-    scenario = with_overrides(load_scenario(path), {"vision.redetect": True})
-    scheduler, _rig, controller, _, _ = assemble(scenario, 0)
-    scheduler.run(40.0)
-    state = controller.state
-    assert [e for e in state.events.rows if e["event"] == "redetected" and e["t_s"] >= 39.5], \
+    _, at_40_s = debris_runs
+    assert at_40_s["redetected_lately"], \
         "OEM 0 is not being found again at 40 s: the test no longer tests what it says"
-    stitcher = controller.vision.stitcher
-    rows, cols = stitcher.obstacles.shape
+    obstacles = at_40_s["obstacles"]
+    rows, cols = obstacles.shape
     yy, xx = np.mgrid[0:rows, 0:cols]
-    centre = (state.oem_xy[0] - stitcher.origin_um) / stitcher.resolution_um - 0.5
-    body = np.hypot(xx - centre[0], yy - centre[1]) <= state.oem_radius_um / stitcher.resolution_um
-    assert not stitcher.obstacles[body].any()
+    centre = (at_40_s["oem_um"] - at_40_s["origin_um"]) / at_40_s["resolution_um"] - 0.5
+    body = np.hypot(xx - centre[0], yy - centre[1]) <= at_40_s["radius_um"] / at_40_s["resolution_um"]
+    assert not obstacles[body].any()

@@ -155,9 +155,12 @@ def sensed_by_twin(rig_file: RigFile | None) -> bool:
     return all(b == "twin" or (b == "micromanager" and served) for b in (d.camera, d.stage, d.projector))
 
 
+Assembled = tuple[Scheduler, SimulatedRig | None, Controller, dict[int, dict[str, Any]],
+                  OpenRig | None]
+
+
 def assemble(scenario: Scenario, seed: int, realtime: bool = False, progress: bool = False,
-             rig_file: RigFile | None = None
-             ) -> tuple[Scheduler, SimulatedRig | None, Controller, dict[int, dict[str, Any]], OpenRig | None]:
+             rig_file: RigFile | None = None) -> Assembled:
     """The scheduler, the simulated rig, the control loop of one run wired together, and
     the devices that a rig file opened (None without one).
 
@@ -289,7 +292,8 @@ def _rig_calibration(scenario: Scenario) -> tuple[LoopCalibration, dict[str, str
 def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
                  realtime: bool = False, progress: bool = False,
                  time_limit_s: float | None = None, fifo: bool = False,
-                 rig_file: RigFile | None = None) -> dict[str, Any]:
+                 rig_file: RigFile | None = None, assembled: Assembled | None = None
+                 ) -> dict[str, Any]:
     """Run the harvesting task; returns the result record and writes the run directory.
 
     The result is a function of (scenario, seed) only: no wall time enters it. A run that
@@ -298,13 +302,18 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
     (wall-clock runs): the control thread and the watchdog at SCHED_FIFO priority; when the
     process lacks the privilege it says so on stderr and runs at normal priority.
     ``rig_file``: the devices it names instead of the twin in process (wall-clock runs);
-    raises DeviceError (one line) when one cannot be opened.
+    raises DeviceError (one line) when one cannot be opened. ``assembled``: what
+    :func:`assemble` gave for this scenario and seed in simulated time, perhaps run part of
+    the way already (to look at it on the way); the run goes on from where it stands, and
+    its record is the one that a run from the start gives.
     """
     if rig_file is not None:  # the rig's interlock bounds, in the record's scenario too
         scenario = rig_file.bound(scenario)
+    if assembled is not None and (realtime or rig_file is not None):
+        raise ValueError("an assembled run goes on in simulated time on the twin only")
     wall_start = time.perf_counter()
-    scheduler, rig, controller, failure_truth, opened = assemble(scenario, seed, realtime, progress,
-                                                                  rig_file)
+    scheduler, rig, controller, failure_truth, opened = assemble(
+        scenario, seed, realtime, progress, rig_file) if assembled is None else assembled
     interlock = controller.interlock
     setup_wall_s = time.perf_counter() - wall_start
     limit_s = scenario.time_limit_s if time_limit_s is None else time_limit_s
@@ -333,7 +342,7 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
             if controller.watchdog is not None:
                 controller.watchdog.start()
         try:
-            end_s = scheduler.run(limit_s)
+            end_s = scheduler.run(limit_s - scheduler.now_s())  # now: 0 unless assembled ran
         except RunStopped:  # the watchdog or a signal has tripped the interlock already
             end_s = scheduler.now_s()
         except Fault as fault:
