@@ -14,6 +14,21 @@ settings.register_profile("explore", derandomize=False)
 settings.load_profile("reproducible")
 
 from twin.registry import Movers
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tests that share a module-scoped fixture of this suite run on one xdist worker (so that it
+    is built once); every other test may run on either (``--dist loadgroup``), which keeps both
+    workers busy to the end instead of waiting for the longest file."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        if info is None:
+            continue
+        shared = sorted(f"{item.module.__name__}.{name}" for name in item.fixturenames
+                        if (defs := info.name2fixturedefs.get(name))
+                        and defs[-1].scope == "module" and defs[-1].baseid.startswith("tests"))
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(shared[0]))
 from twin.steering import kinematics_step
 
 

@@ -58,23 +58,6 @@ def test_realtime_run_reports_module_rates_and_lags(tmp_path):
     assert "aborted" not in record
 
 
-def test_snap_writes_a_16_bit_frame_and_its_truth(tmp_path):
-    import cv2
-
-    out = tmp_path / "snap"
-    result = oemtwin("snap", "paper-on-device", "--seed", "1", "--time", "10", "--out", str(out))
-    assert result.returncode == 0, result.stderr
-    frame = cv2.imread(str(out / "frame.tif"), cv2.IMREAD_UNCHANGED)
-    assert frame.dtype.name == "uint16" and frame.shape == (2048, 2048)
-    truth = json.loads((out / "truth.json").read_text())
-    assert truth["t_s"] == 10.0 and truth["seed"] == 1
-    assert {"stage_um", "optics", "oems", "debris", "cells"} <= set(truth)
-    assert {"camera_matrix", "dist_coeffs", "pixel_size_um"} <= set(truth["optics"])
-    oem = truth["oems"][0]
-    assert {"id", "x_px", "y_px", "theta_rad", "x_um", "y_um"} <= set(oem)
-    assert 0 <= oem["x_px"] < 2048 and 0 <= oem["y_px"] < 2048
-
-
 def test_dataset_exports_frames_with_coco_annotations(tmp_path):
     out = tmp_path / "data"
     result = oemtwin("dataset", "paper-on-device", "--frames", "2", "--out", str(out))

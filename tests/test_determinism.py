@@ -1,6 +1,7 @@
 """Same scenario and seed: byte-identical result.json across processes and hash seeds."""
 
 import hashlib
+import json
 import os
 import subprocess
 import sys
@@ -86,14 +87,41 @@ def test_dep_physics_runs_are_byte_identical_across_processes(tmp_path):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
 
 
-def test_snapshots_are_byte_identical_across_processes(tmp_path):
+@pytest.fixture(scope="module")
+def snapshots(tmp_path_factory):
+    """`oemtwin snap paper-on-device --seed 1 --time 10` in two processes of other hash seeds."""
+    base = tmp_path_factory.mktemp("snaps")
+    results = []
     for name, hash_seed in (("a", "3"), ("b", "77")):
         env = {**os.environ, "PYTHONHASHSEED": hash_seed}
-        subprocess.run([sys.executable, "-m", "twin.cli", "snap", "paper-on-device", "--seed", "2",
-                        "--time", "5", "--out", str(tmp_path / name)],
-                       capture_output=True, text=True, env=env, timeout=600, check=True)
+        results.append(subprocess.run(
+            [sys.executable, "-m", "twin.cli", "snap", "paper-on-device", "--seed", "1", "--time",
+             "10", "--out", str(base / name)], capture_output=True, text=True, env=env, timeout=600,
+            check=False))
+    return base / "a", base / "b", results
+
+
+def test_snap_writes_a_16_bit_frame_and_its_truth(snapshots):
+    import cv2
+
+    out, _, (result, _) = snapshots
+    assert result.returncode == 0, result.stderr
+    frame = cv2.imread(str(out / "frame.tif"), cv2.IMREAD_UNCHANGED)
+    assert frame.dtype.name == "uint16" and frame.shape == (2048, 2048)
+    truth = json.loads((out / "truth.json").read_text())
+    assert truth["t_s"] == 10.0 and truth["seed"] == 1
+    assert {"stage_um", "optics", "oems", "debris", "cells"} <= set(truth)
+    assert {"camera_matrix", "dist_coeffs", "pixel_size_um"} <= set(truth["optics"])
+    oem = truth["oems"][0]
+    assert {"id", "x_px", "y_px", "theta_rad", "x_um", "y_um"} <= set(oem)
+    assert 0 <= oem["x_px"] < 2048 and 0 <= oem["y_px"] < 2048
+
+
+def test_snapshots_are_byte_identical_across_processes(snapshots):
+    a, b, results = snapshots
+    assert all(result.returncode == 0 for result in results), [r.stderr for r in results]
     for name in ("frame.tif", "truth.json"):
-        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
 def test_a_run_looked_at_on_the_way_gives_the_record_of_a_run_from_the_start(tmp_path):
