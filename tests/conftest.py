@@ -19,16 +19,31 @@ from twin.registry import Movers
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Tests that share a module-scoped fixture of this suite run on one xdist worker (so that it
     is built once); every other test may run on either (``--dist loadgroup``), which keeps both
-    workers busy to the end instead of waiting for the longest file."""
+    workers busy to the end instead of waiting for the longest file. Tests joined through any
+    shared fixture form one group."""
+    group_of: dict[str, str] = {}  # fixture -> a fixture of its group (union-find)
+
+    def root(name: str) -> str:
+        while group_of[name] != name:
+            name = group_of[name]
+        return name
+
+    shared_by_item = []
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
-        if info is None:
-            continue
-        shared = sorted(f"{item.module.__name__}.{name}" for name in item.fixturenames
-                        if (defs := info.name2fixturedefs.get(name))
-                        and defs[-1].scope == "module" and defs[-1].baseid.startswith("tests"))
+        shared = [] if info is None else sorted(
+            f"{item.module.__name__}.{name}" for name in item.fixturenames
+            if (defs := info.name2fixturedefs.get(name))
+            and defs[-1].scope == "module" and defs[-1].baseid.startswith("tests"))
+        for name in shared:
+            group_of.setdefault(name, name)
+        for name in shared[1:]:
+            a, b = sorted((root(shared[0]), root(name)))
+            group_of[b] = a
+        shared_by_item.append((item, shared))
+    for item, shared in shared_by_item:
         if shared:
-            item.add_marker(pytest.mark.xdist_group(shared[0]))
+            item.add_marker(pytest.mark.xdist_group(root(shared[0])))
 from twin.steering import kinematics_step
 
 
