@@ -1,0 +1,55 @@
+"""Wall time of the test phase (issue 11's target: <= 240 s unloaded), and where it goes.
+
+    python bench/test_phase.py [PYTEST_ARGS ...]
+
+Runs ``python -m pytest -v --durations=0`` (the README's test command, two xdist workers)
+and prints its wall and CPU time, how long each worker was busy (the sum of its tests'
+setup, call and teardown in the order it ran them: a worker far below the wall waited
+for the other), and the longest tests. Extra arguments go to pytest (a file, ``-k``).
+To compare commits, run it in a checkout of each, one after the other.
+"""
+
+from __future__ import annotations
+
+import collections
+import re
+import resource
+import subprocess
+import sys
+import time
+
+TARGET_S = 240.0
+_DURATION = re.compile(r"([0-9.]+)s (?:call|setup|teardown)\s+(\S+)")
+_RESULT = re.compile(r"\[(gw\d+)\] \[\s*\d+%\] (?:PASSED|FAILED|ERROR|SKIPPED|XFAIL|XPASS) (\S+)")
+
+
+def main() -> int:
+    start = time.perf_counter()
+    run = subprocess.run([sys.executable, "-m", "pytest", "-v", "-p", "no:cacheprovider",
+                          "--durations=0", *sys.argv[1:]], capture_output=True, text=True,
+                         check=False)
+    wall_s = time.perf_counter() - start
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    lines = run.stdout.splitlines()
+    seconds: dict[str, float] = collections.defaultdict(float)
+    for line in lines:
+        if match := _DURATION.match(line):
+            seconds[match.group(2)] += float(match.group(1))
+    order: dict[str, list[str]] = collections.defaultdict(list)
+    for line in lines:
+        if match := _RESULT.match(line):
+            order[match.group(1)].append(match.group(2))
+    summary = lines[-1] if lines else run.stderr.strip()
+    print(f"test phase: {wall_s:.1f} s wall ({wall_s / TARGET_S:.2f}x the {TARGET_S:.0f} s target), "
+          f"{children.ru_utime + children.ru_stime:.1f} s CPU; {summary.strip('= ')}")
+    for worker, tests in sorted(order.items()):
+        busy = sum(seconds[test] for test in tests)
+        print(f"  {worker}: {len(tests)} tests, busy {busy:.1f} s")
+    print("longest tests (setup + call + teardown, s):")
+    for test, spent in sorted(seconds.items(), key=lambda item: -item[1])[:12]:
+        print(f"  {spent:7.1f}  {test}")
+    return run.returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main())
