@@ -14,6 +14,7 @@ settings.register_profile("explore", derandomize=False)
 settings.load_profile("reproducible")
 
 from twin.registry import Movers
+from twin.steering import kinematics_step
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -44,7 +45,6 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item, shared in shared_by_item:
         if shared:
             item.add_marker(pytest.mark.xdist_group(root(shared[0])))
-from twin.steering import kinematics_step
 
 
 class Sim:

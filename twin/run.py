@@ -342,7 +342,8 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
             if controller.watchdog is not None:
                 controller.watchdog.start()
         try:
-            end_s = scheduler.run(limit_s - scheduler.now_s())  # now: 0 unless assembled ran
+            # now: 0 unless an assembled run has run part of the way
+            end_s = scheduler.run(max(limit_s - scheduler.now_s(), 0.0))
         except RunStopped:  # the watchdog or a signal has tripped the interlock already
             end_s = scheduler.now_s()
         except Fault as fault:
