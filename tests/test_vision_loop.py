@@ -38,7 +38,7 @@ def test_vision_runs_without_the_ground_truth_sensor(vision_run):
     assert survey["pose_sensor"] is None and survey["camera_is_the_rigs"]
     # The survey stitched M from frames: it holds the device's edge band, as the truth does.
     m = survey["map"]
-    edge = survey["device_obstacles"]
+    edge = survey["device_obstacles"].copy()  # the fixture stays as it was
     edge[30:-30, 30:-30] = False  # the outer band only
     rows, cols = np.nonzero(edge)
     device_um = (np.column_stack([cols, rows]) + 0.5) * survey["device_resolution_um"]
