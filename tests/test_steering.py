@@ -128,3 +128,63 @@ def test_wanderers_never_overlap_each_other(seed):
         sim.step()
     gaps = np.linalg.norm(m.pos[:, None] - m.pos[None], axis=2) + np.eye(12) * 1e9
     assert np.all(gaps >= (m.radius[:, None] + m.radius[None]) - 1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 40), st.integers(0, 2**32 - 1), st.floats(50.0, 20000.0),
+       st.floats(0.002, 0.5), st.booleans())
+def test_the_neighbour_grid_finds_exactly_the_neighbours_of_all_pairs(n, seed, spread_um, dt,
+                                                                      alike):
+    """The grid's 3 x 3 cells around an object hold every object that its look-ahead can reach,
+    also after the others moved by up to one tick's travel (they move before it in a tick)."""
+    from twin.steering import _gather_neighbours, _neighbour_grid
+
+    rng = np.random.default_rng(seed)  # dt up to 0.5 s: a tick's travel as wide as a cell
+    pos = rng.uniform(0.0, spread_um, (n, 2))
+    size = 1 if alike else n  # alike: one kind at full speed, each reach at the grid's bound
+    radius = np.resize(rng.uniform(5.0, 150.0, size), n)
+    a_max = np.resize(rng.uniform(50.0, 500.0, size), n)
+    s_max = np.resize(rng.uniform(50.0, 500.0, size), n)
+    speed = s_max if alike else rng.uniform(0.0, 1.0, n) * s_max
+    stop_um = speed * speed / (2.0 * a_max) + speed * dt
+    x0, y0, cell_um, columns, starts, order = _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um)
+    heading = rng.uniform(-np.pi, np.pi, n)
+    moved = pos + (rng.uniform(0.0, 1.0, n) * s_max * dt)[:, None] * np.c_[np.cos(heading),
+                                                                          np.sin(heading)]
+    neighbours = np.empty(n, np.int64)
+    for i in range(n):
+        now = moved.copy()
+        now[i:] = pos[i:]  # objects after i have not moved yet; i stands where the grid saw it
+        reach_max = s_max[i] ** 2 / (2.0 * a_max[i]) + s_max[i] * dt + 2.0 * radius[i]
+        count = _gather_neighbours(i, pos[i, 0], pos[i, 1], reach_max, now, radius, stop_um, x0,
+                                   y0, cell_um, columns, starts, order, neighbours)
+        lim = reach_max + radius + stop_um
+        offset = np.abs(now - pos[i])
+        expected = {j for j in range(n) if j != i and offset[j, 0] < lim[j] and offset[j, 1] < lim[j]}
+        assert sorted(neighbours[:count].tolist()) == sorted(expected)
+
+
+def test_the_neighbour_grid_keeps_an_object_that_came_closer_within_the_tick():
+    """An object at the far edge of its cell, and another two cells on that came within reach
+    during the tick (it moved first): the grid's cells leave room for the tick's travel."""
+    from twin.steering import _gather_neighbours, _neighbour_grid
+
+    dt, radius_um, a_max, s_max = 0.25, 20.0, 100.0, 200.0
+    stop_um = s_max**2 / (2 * a_max) + s_max * dt
+    reach_um = s_max**2 / (2 * a_max) + s_max * dt + 2 * radius_um
+    lim_um = reach_um + radius_um + stop_um  # what the look-ahead test accepts
+    travel_um = s_max * dt
+    n = 3
+    limits = [np.full(n, v) for v in (radius_um, a_max, s_max, stop_um)]
+    _, _, cell_um, *_ = _neighbour_grid(dt, np.zeros((n, 2)), *limits[:3], limits[3])
+    # the grid starts two cells before the leftmost object (index 2, at x = 0)
+    x_late = cell_um * (1 - 1e-6)  # object 1: the last micrometre of its cell
+    x_early = x_late + lim_um + travel_um / 2  # object 0, which moves first, toward 1
+    pos = np.array([[x_early, 0.0], [x_late, 0.0], [0.0, 0.0]])
+    x0, y0, cell_um, columns, starts, order = _neighbour_grid(dt, pos, *limits[:3], limits[3])
+    now = pos.copy()
+    now[0, 0] -= travel_um
+    neighbours = np.empty(n, np.int64)
+    count = _gather_neighbours(1, pos[1, 0], pos[1, 1], reach_um, now, limits[0], limits[3], x0, y0,
+                               cell_um, columns, starts, order, neighbours)
+    assert 0 in neighbours[:count].tolist()

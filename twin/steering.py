@@ -142,33 +142,69 @@ def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, re
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um):
-    """A uniform grid over the objects for the neighbour search, as sorted cell keys.
+    """A uniform grid over the objects for the neighbour search, as a table of cell starts.
 
     A cell is as wide as the farthest that one object's look-ahead test can reach to another
     (reach + radius + stopping distance), plus one tick's travel (objects before i have moved
     this tick when i is tested): every object that the test can accept lies in one of the
     3 x 3 cells around i, so searching them finds exactly the neighbours that testing all
-    pairs finds, in O(n log n) instead of O(n^2).
-    Returns (x0, y0, cell um, columns, keys sorted (n,), order (n,): object of each key).
+    pairs finds, in O(n + cells) instead of O(n^2).
+    Returns (x0, y0, cell um, columns, starts (cells + 1,), order (n,)): the objects of cells
+    a .. b - 1 (row-major keys) are ``order[starts[a]:starts[b]]``, each cell's by index.
     """
     n = pos.shape[0]
     reach, extent, travel = 0.0, 0.0, 0.0
-    x0, y0, x1 = math.inf, math.inf, -math.inf
+    x0, y0, x1, y1 = math.inf, math.inf, -math.inf, -math.inf
     for j in range(n):
         reach = max(reach, s_max[j] * s_max[j] / (2.0 * a_max[j]) + s_max[j] * dt + 2.0 * radius[j])
         extent = max(extent, radius[j] + stop_um[j])
         travel = max(travel, s_max[j] * dt)
-        x0, y0, x1 = min(x0, pos[j, 0]), min(y0, pos[j, 1]), max(x1, pos[j, 0])
+        x0, y0 = min(x0, pos[j, 0]), min(y0, pos[j, 1])
+        x1, y1 = max(x1, pos[j, 0]), max(y1, pos[j, 1])
     cell = max(reach + extent + travel, 1e-6) * (1.0 + 1e-9) + 1e-9
     # Margins of two cells, so that keys of neighbouring cells never wrap into another row.
     x0, y0 = x0 - 2.0 * cell, y0 - 2.0 * cell
     columns = int((x1 - x0) / cell) + 4
+    cells = (int((y1 - y0) / cell) + 4) * columns
     keys = np.empty(n, np.int64)
     for j in range(n):
         keys[j] = (int(math.floor((pos[j, 1] - y0) / cell)) * columns
                    + int(math.floor((pos[j, 0] - x0) / cell)))
-    order = np.argsort(keys, kind="mergesort")
-    return x0, y0, cell, columns, keys[order], order
+    # A counting sort: stable, so each cell lists its objects by index (as a stable sort of
+    # the keys does)
+    starts = np.zeros(cells + 1, np.int64)
+    for j in range(n):
+        starts[keys[j] + 1] += 1
+    for c in range(cells):
+        starts[c + 1] += starts[c]
+    fill = starts[:-1].copy()
+    order = np.empty(n, np.int64)
+    for j in range(n):
+        order[fill[keys[j]]] = j
+        fill[keys[j]] += 1
+    return x0, y0, cell, columns, starts, order
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _gather_neighbours(i, px, py, reach_max, pos, radius, stop_um, grid_x0, grid_y0, cell_um,
+                       columns, starts, order, neighbours) -> int:
+    """Every object j != i within ``reach_max + radius[j] + stop_um[j]`` of (px, py) on both
+    axes, into ``neighbours``; returns how many. (px, py): i's position when the grid was
+    built; the others may have moved since by up to the tick's travel that the grid allows."""
+    count = 0
+    col = int(math.floor((px - grid_x0) / cell_um))
+    row = int(math.floor((py - grid_y0) / cell_um))
+    for r in range(row - 1, row + 2):
+        # the objects of cells (r, col - 1 .. col + 1): one run of the table
+        for q in range(starts[r * columns + col - 1], starts[r * columns + col + 2]):
+            j = order[q]
+            if j != i:
+                lim = reach_max + radius[j] + stop_um[j]
+                ox, oy = pos[j, 0] - px, pos[j, 1] - py
+                if abs(ox) < lim and abs(oy) < lim:
+                    neighbours[count] = j
+                    count += 1
+    return count
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -212,8 +248,8 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
     for j in range(n):
         speed = speed_um_s[j]
         stop_um[j] = speed * speed / (2.0 * a_max[j]) + speed * dt
-    grid_x0, grid_y0, cell_um, columns, keys, order = _neighbour_grid(dt, pos, radius, a_max, s_max,
-                                                                      stop_um)
+    grid_x0, grid_y0, cell_um, columns, starts, order = _neighbour_grid(dt, pos, radius, a_max,
+                                                                        s_max, stop_um)
     for i in range(n):
         if not enabled[i] or (bounded[i] and not _inside_box(box, pos[i, 0], pos[i, 1])):
             vel[i, 0] = vel[i, 1] = 0.0
@@ -267,21 +303,8 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
         adx, ady = _clamp2(adx, ady, amax)
         # ---- neighbours that the look-ahead could reach ----
         reach_max = s_max[i] * s_max[i] / (2.0 * amax) + s_max[i] * dt + 2.0 * radius[i]
-        count = 0
-        col = int(math.floor((px - grid_x0) / cell_um))
-        row = int(math.floor((py - grid_y0) / cell_um))
-        for r in range(row - 1, row + 2):
-            # the objects of cells (r, col - 1 .. col + 1): one run of the sorted keys
-            first = np.searchsorted(keys, r * columns + col - 1)
-            last = np.searchsorted(keys, r * columns + col + 2)
-            for q in range(first, last):
-                j = order[q]
-                if j != i:
-                    lim = reach_max + radius[j] + stop_um[j]
-                    ox, oy = pos[j, 0] - px, pos[j, 1] - py
-                    if abs(ox) < lim and abs(oy) < lim:
-                        neighbours[count] = j
-                        count += 1
+        count = _gather_neighbours(i, px, py, reach_max, pos, radius, stop_um, grid_x0, grid_y0,
+                                   cell_um, columns, starts, order, neighbours)
         # ---- rotate before moving when at rest (III-H) ----
         ax, ay = adx, ady
         desired_theta = theta[i]
