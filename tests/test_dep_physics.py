@@ -213,12 +213,3 @@ def test_compiled_trap_force_is_numpy_s_arithmetic_bit_for_bit(oems, patterns, s
     expected_force, expected_torque = _numpy_trap_force(w, w.oem_xy_um, theta)
     assert np.array_equal(force, expected_force)
     assert np.array_equal(torque, expected_torque)
-
-
-def test_pairwise_sum_rounds_as_numpy_does():
-    from physics.dep_step import pairwise_sum
-
-    rng = np.random.default_rng(5)
-    for n in [*range(300), 1000, 1023, 4097]:
-        a = rng.normal(size=n) * rng.uniform(0, 1e6, n)
-        assert pairwise_sum(a) == np.add.reduce(a), n

@@ -7,10 +7,13 @@ obstacles (cells and debris). Arrays are what the kinematics kernel reads.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
+from numerics.pairwise import pairwise_sum
 from twin.steering import KIND_OEM, KIND_WANDERER
 
 MAX_PATH_NODES = 128
@@ -93,6 +96,30 @@ class Movers:
         # The part still ahead: from the pattern through the current node onward.
         ahead = self.paths[oem, int(self.path_node[oem]):m]
         return np.vstack([self.pos[oem], ahead])
+
+    def remaining_um(self, oem: int) -> float:
+        """The length (um) of :meth:`path_of`, bit for bit what ``path_length_um`` gives for
+        it (inf without a path), without building the polyline: the task module asks for each
+        OEM at 8 Hz."""
+        m = int(self.path_len[oem])
+        if m == 0:
+            return math.inf
+        return _polyline_length_um(self.pos[oem], self.paths[oem], int(self.path_node[oem]), m)
+
+
+@njit(cache=True, nogil=True)
+def _polyline_length_um(start: np.ndarray, nodes: np.ndarray, first: int, end: int) -> float:
+    """Length of start, nodes[first], ..., nodes[end - 1], rounded as numpy's
+    ``sum(norm(diff(points), axis=1))`` rounds it (each segment sqrt(dx^2 + dy^2), the
+    segments summed pairwise)."""
+    segments = np.empty(end - first)
+    ax, ay = start[0], start[1]
+    for q in range(end - first):
+        bx, by = nodes[first + q, 0], nodes[first + q, 1]
+        dx, dy = bx - ax, by - ay
+        segments[q] = math.sqrt(dx * dx + dy * dy)
+        ax, ay = bx, by
+    return pairwise_sum(segments)
 
 
 class WanderDraws:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 
 from twin.engine import Scheduler
-from twin.planning.planner import path_length_um
 from twin.state import LoopState
 from twin.task import OemTask, Phase, classify_stall
 
@@ -62,8 +61,7 @@ class TaskModule:
         if state.inside_field(i):
             state.last_inside_s[i] = now_s
         rules = state.scenario.failure
-        path = state.movers.path_of(i)
-        remaining = (path_length_um(path) if path is not None
+        remaining = (state.movers.remaining_um(i) if state.movers.path_len[i] > 0
                      else float(np.linalg.norm(state.oem_xy[i] - task.destination_um)))
         if remaining < task.best_remaining_um - rules.progress_um:
             task.best_remaining_um = remaining

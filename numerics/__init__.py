@@ -1,0 +1,1 @@
+"""Compiled numerics shared by the packages that must round as numpy does."""
