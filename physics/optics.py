@@ -12,6 +12,7 @@ rotation by ``rotation_rad`` and scale ``1 / pixel_size_um``.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -112,17 +113,26 @@ class CameraModel:
                 & (uv[:, 1] > -0.25 * self.height_px) & (uv[:, 1] < 1.25 * self.height_px))
 
     def undistortion_grid_px(self) -> np.ndarray:
-        """For every observed pixel, its undistorted position: (h, w, 2) float32.
+        """For every observed pixel, its undistorted position: (h, w, 2) float32, read-only.
 
-        The renderer draws in undistorted coordinates and samples through this grid.
+        The renderer draws in undistorted coordinates and samples through this grid. A
+        function of the model alone, kept for the last two models asked (a run's rig and its
+        calibration's copy are the same camera: 4 million points through OpenCV once).
         """
-        u, v = np.meshgrid(np.arange(self.width_px, dtype=np.float32),
-                           np.arange(self.height_px, dtype=np.float32))
-        grid = np.stack([u, v], axis=2).reshape(-1, 1, 2)
-        if not np.any(self.dist_coeffs):
-            return grid.reshape(self.height_px, self.width_px, 2)
-        out = cv2.undistortPoints(grid, self.camera_matrix, self.dist_coeffs, P=self.camera_matrix)
-        return out.reshape(self.height_px, self.width_px, 2).astype(np.float32)
+        return _undistortion_grid_px(self)
+
+
+@functools.lru_cache(maxsize=2)
+def _undistortion_grid_px(camera: CameraModel) -> np.ndarray:
+    u, v = np.meshgrid(np.arange(camera.width_px, dtype=np.float32),
+                       np.arange(camera.height_px, dtype=np.float32))
+    grid = np.stack([u, v], axis=2).reshape(-1, 1, 2)
+    if np.any(camera.dist_coeffs):
+        grid = cv2.undistortPoints(grid, camera.camera_matrix, camera.dist_coeffs,
+                                   P=camera.camera_matrix).astype(np.float32)
+    out = grid.reshape(camera.height_px, camera.width_px, 2)
+    out.setflags(write=False)
+    return out
 
 
 class ProjectorModel(ProjectorGeometry):

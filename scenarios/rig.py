@@ -39,7 +39,9 @@ def _undistort(undone: np.ndarray, half_x: float, half_y: float, k1: float, step
     """The fixed point rel = undone - (distort(rel) - rel), ``steps`` steps from undone (|k1|
     << 1: it contracts by about 3 k1 a step). Point by point, the operations of
     :meth:`ProjectorGeometry._distort` on whole arrays (the same bits), without a pass over
-    memory per operation: a full camera grid is 4 million points."""
+    memory per operation: a full camera grid is 4 million points. A point whose step changes
+    nothing has reached what every further step gives (a step depends on the point alone), so
+    it stops there: the result of all ``steps``, bit for bit, in about half of them."""
     out = np.empty_like(undone)
     for i in range(undone.shape[0]):
         ux, uy = undone[i, 0], undone[i, 1]
@@ -47,7 +49,10 @@ def _undistort(undone: np.ndarray, half_x: float, half_y: float, k1: float, step
         for _ in range(steps):
             qx, qy = rx / half_x, ry / half_y
             factor = 1.0 + k1 * ((qx * qx + qy * qy) / 2.0)
-            rx, ry = ux - (rx * factor - rx), uy - (ry * factor - ry)
+            nx, ny = ux - (rx * factor - rx), uy - (ry * factor - ry)
+            if nx == rx and ny == ry:
+                break
+            rx, ry = nx, ny
         out[i, 0], out[i, 1] = rx, ry
     return out
 

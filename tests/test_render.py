@@ -138,3 +138,22 @@ def test_a_12_bit_camera_reads_out_12_bit_values():
     image = SimulatedRig(scenario, 3, clock_s=lambda: 0.0).camera.snap().image
     assert image.max() == 4095  # full scale at the scratches, never above
     assert 0.4 * 4095 < float(np.median(image)) < 0.7 * 4095
+
+
+def test_the_projector_inverse_gives_the_bits_of_every_fixed_point_step_on_whole_arrays():
+    """camera_um_to_dmd stops a point's iteration once a step changes nothing: the result is
+    still that of all 20 steps of ProjectorGeometry._distort on whole arrays, bit for bit."""
+    from scenarios.rig import ProjectorGeometry
+
+    rng = np.random.default_rng(11)
+    for k1 in (-0.03, -0.0154, 0.0, 0.0058, 0.03):
+        geometry = ProjectorGeometry((1920, 1080), (3000.0, 1700.0), rotation_rad=0.02,
+                                     offset_um=(12.0, -7.0), scale=(1.01, 0.99), shear=0.003,
+                                     k1=k1)
+        rel_um = rng.uniform(-1.3, 1.3, (20000, 2)) * np.array([1500.0, 850.0])
+        undone = np.linalg.solve(geometry.linear, (rel_um - np.array(geometry.offset_um)).T).T
+        steps = undone.copy()
+        for _ in range(20):
+            steps = undone - (geometry._distort(steps) - steps)
+        expected = steps / geometry.um_per_px + geometry.centre_px
+        assert np.array_equal(geometry.camera_um_to_dmd(rel_um), expected), k1
