@@ -141,3 +141,22 @@ def test_a_path_from_inside_another_oem_s_disc_leaves_it_with_no_closer():
                               planners["leave_freely"].plan(start, goal, cell))
     assert min(approaches["no_closer"]) >= 100.0 - slack_um - 1e-6
     assert min(approaches["leave_freely"]) < 100.0 - slack_um  # it runs at the other OEM
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.lists(st.integers(0, 12), min_size=1, max_size=8))
+def test_the_blocked_mask_of_a_query_is_all_its_discs_whatever_earlier_queries_shared(
+        planner_and_map, seed, tails):
+    """Queries as the loop asks them (the same leading discs, then different ones; sometimes
+    all new): the mask reused from earlier queries is the mask of checking every disc."""
+    planner, _ = planner_and_map
+    rng = np.random.default_rng(seed)
+    size_um = np.array([400.0, 300.0]) * RES
+    moving = Discs(rng.uniform(0.0, 1.0, (20, 2)) * size_um, rng.uniform(5.0, 40.0, 20))
+    for tail in tails:
+        if rng.uniform() < 0.25:  # the moving obstacles moved: nothing shared any more
+            moving = Discs(moving.xy_um + rng.normal(0.0, 30.0, moving.xy_um.shape),
+                           moving.radius_um)
+        others = Discs(rng.uniform(0.0, 1.0, (tail, 2)) * size_um, np.full(tail, RADIUS))
+        discs = moving.plus(others)
+        assert np.array_equal(planner._blocked_among(discs), planner.blocked_edges(discs))

@@ -56,8 +56,11 @@ def _grid_edges(a, b, cell_um, n_cols, n_rows):
 @njit(cache=True, nogil=True)
 def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_rows, centres, reach,
                             stamp):
-    """Indices of edges passing closer than reach[d] to some centre[d] (each edge once)."""
+    """Indices of edges passing closer than reach[d] to some centre[d] (each edge once), and
+    after each disc d how many were found by then: ``ids[:upto[d]]`` are the edges that
+    discs 0 .. d block (each disc adds only edges that no earlier disc blocked)."""
     found = np.empty(stamp.shape[0], np.int64)
+    upto = np.empty(centres.shape[0], np.int64)
     count = 0
     for d in range(centres.shape[0]):
         cx, cy, rr = centres[d, 0], centres[d, 1], reach[d]
@@ -79,9 +82,10 @@ def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_row
                         stamp[e] = True
                         found[count] = e
                         count += 1
+        upto[d] = count
     for k in range(count):
         stamp[found[k]] = False
-    return found[:count].copy()
+    return found[:count].copy(), upto
 
 
 @njit(cache=True, nogil=True)
@@ -273,7 +277,8 @@ class PRMStarPlanner:
                                                          self._grid_rows)
         self._stamp = np.zeros(len(self.edges), np.bool_)
         self._head: tuple[Discs, np.ndarray] | None = None  # leading discs and their mask
-        self._previous: Discs | None = None
+        # the last query whose discs were all checked: (discs, ids, upto) as _blocked_ids_by_prefix
+        self._last_checked: tuple[Discs, np.ndarray, np.ndarray] | None = None
         # CSR adjacency of the undirected roadmap, each entry naming its edge.
         n = len(self.node_xy)
         src = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
@@ -306,8 +311,12 @@ class PRMStarPlanner:
     # ---- blocking by discs ----
     def blocked_edge_ids(self, discs: Discs) -> np.ndarray:
         """Ids of roadmap edges that the discs (inflated by the OEM radius) block."""
+        return self._blocked_ids_by_prefix(discs)[0]
+
+    def _blocked_ids_by_prefix(self, discs: Discs) -> tuple[np.ndarray, np.ndarray]:
+        """(ids as :meth:`blocked_edge_ids`, upto): ``ids[:upto[d]]`` are those of discs 0..d."""
         if len(self.edges) == 0 or len(discs.xy_um) == 0:
-            return np.zeros(0, np.int64)
+            return np.zeros(0, np.int64), np.zeros(len(discs.xy_um), np.int64)
         reach = np.asarray(discs.radius_um, float) + self.radius_um
         return _edges_blocked_by_discs(self._edge_a, self._edge_b, self._cell_start,
                                        self._cell_edges, self._cell_um, self._grid_cols,
@@ -321,23 +330,31 @@ class PRMStarPlanner:
         return mask
 
     def _blocked_among(self, discs: Discs) -> np.ndarray:
-        """:meth:`blocked_edges`, reusing the mask of the leading discs that this query
-        shares with earlier ones: the loop's queries of one tick all start with the same
-        moving obstacles, then differ in which OEMs they list (same mask, fewer checks)."""
+        """:meth:`blocked_edges`, reusing what earlier queries found for the leading discs
+        that this one shares with them: the loop's queries of one tick all start with the
+        same moving obstacles, then differ in which OEMs they list. The first query of a
+        tick checks all its discs and keeps what each prefix of them blocks; the second
+        takes the shared prefix's edges from that as the head; the rest check only the
+        discs after the head (the same mask as checking all, fewer checks)."""
         head = self._head
         if head is not None and _starts_with(discs, head[0]):
             mask = head[1].copy()
             mask[self.blocked_edge_ids(_rows(discs, len(head[0]), None))] = True
-        else:
-            shared = 0 if self._previous is None else _common_rows(discs, self._previous)
-            if shared > 0:
-                first = _rows(discs, 0, shared)
-                self._head = (first, self.blocked_edges(first))
-                mask = self._head[1].copy()
-                mask[self.blocked_edge_ids(_rows(discs, shared, None))] = True
-            else:
-                mask = self.blocked_edges(discs)
-        self._previous = discs
+            return mask
+        last = self._last_checked
+        shared = 0 if last is None else _common_rows(discs, last[0])
+        if last is None or shared == 0:
+            ids, upto = self._blocked_ids_by_prefix(discs)
+            self._last_checked = (discs, ids, upto)
+            mask = np.zeros(len(self.edges), bool)
+            mask[ids] = True
+            return mask
+        _discs, ids, upto = last
+        head_mask = np.zeros(len(self.edges), bool)
+        head_mask[ids[:upto[shared - 1]]] = True
+        self._head = (_rows(discs, 0, shared), head_mask)
+        mask = head_mask.copy()
+        mask[self.blocked_edge_ids(_rows(discs, shared, None))] = True
         return mask
 
     def _links(self, point: np.ndarray, discs: Discs, is_start: bool) -> tuple[np.ndarray, np.ndarray]:
