@@ -162,3 +162,29 @@ def test_detect_without_a_calibration_finds_the_oems_of_an_uncalibrated_rig(tmp_
                    for f in found) <= 2.0
     estimate = float(result.stderr.split("pixel size ")[1].split(" um")[0])
     assert abs(estimate / truth["optics"]["pixel_size_um"] - 1) < 0.015
+
+
+def test_the_bad_input_errors_that_the_command_line_names_exist():
+    """twin.cli looks these up by name (so that it need not import them): each must be there."""
+    import importlib
+
+    from twin.cli import _BAD_INPUT_ERRORS
+
+    for module, name in _BAD_INPUT_ERRORS:
+        error = getattr(importlib.import_module(module), name)
+        assert isinstance(error, type) and issubclass(error, Exception), (module, name)
+
+
+def test_help_and_a_bad_scenario_file_need_neither_opencv_nor_numba(tmp_path):
+    """Both answer without importing the heavy libraries (which costs about a second)."""
+    broken = tmp_path / "broken.toml"
+    broken.write_text('name = "x"\ntime_limit_s = "soon"\n')
+    probe = ("import sys, twin.cli\n"
+             "try:\n    code = twin.cli.main(sys.argv[1:])\n"
+             "except SystemExit as exit:\n    code = exit.code\n"
+             "print(code, 'cv2' in sys.modules, 'numba' in sys.modules)\n")
+    for args, code in ((("run", str(broken)), "2"), (("--help",), "0")):
+        result = subprocess.run([sys.executable, "-c", probe, *args], capture_output=True,
+                                text=True, timeout=120, check=False)
+        assert result.stdout.split()[-3:] == [code, "False", "False"], result.stdout + result.stderr
+    assert result.stderr == ""

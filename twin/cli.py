@@ -175,15 +175,31 @@ def _positive(name: str, value: float | None) -> None:
         raise SystemExit(EXIT_BAD_INPUT)
 
 
+# Errors that mean bad input, besides ScenarioError: (module, class). Each is looked up only if
+# its module is loaded (an error of a module never imported cannot be one of them), so that
+# `oemtwin --help` and input errors need not import OpenCV, scipy and numba (about a second).
+_BAD_INPUT_ERRORS = (("twin.calibration.camera", "CalibrationError"),
+                     ("twin.calibration.file", "CalibrationFileError"),
+                     ("twin.planning.registry", "PlannerError"))
+
+
+def _is_bad_input(exc: Exception) -> bool:
+    if isinstance(exc, ScenarioError):
+        return True
+    for module, name in _BAD_INPUT_ERRORS:
+        error = getattr(sys.modules.get(module), name, None)
+        if isinstance(error, type) and isinstance(exc, error):
+            return True
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
     """The command line; bad input of any kind exits 2 with one line on stderr."""
-    from twin.calibration.camera import CalibrationError
-    from twin.calibration.file import CalibrationFileError
-    from twin.planning.registry import PlannerError
-
     try:
         return _main(argv)
-    except (ScenarioError, CalibrationError, CalibrationFileError, PlannerError) as exc:
+    except Exception as exc:
+        if not _is_bad_input(exc):
+            raise
         print(f"oemtwin: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
