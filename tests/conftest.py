@@ -1,3 +1,5 @@
+import subprocess
+import sys
 from importlib import resources
 from pathlib import Path
 
@@ -15,6 +17,12 @@ settings.load_profile("reproducible")
 
 from twin.registry import Movers
 from twin.steering import kinematics_step
+
+
+def oemtwin(*args, timeout=900, **kwargs):
+    """``python -m twin.cli ARGS`` in a process of its own (text output captured, not checked)."""
+    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, check=False, **kwargs)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

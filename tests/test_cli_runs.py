@@ -4,10 +4,7 @@ import json
 import subprocess
 import sys
 
-
-def oemtwin(*args, timeout=900):
-    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True,
-                          text=True, timeout=timeout, check=False)
+from tests.conftest import oemtwin
 
 
 def test_sweep_writes_runs_and_table_one(tmp_path):

@@ -14,7 +14,7 @@ from pycocotools.coco import COCO
 
 from analysis.coco_eval import coco_scores
 from scenarios import load_scenario
-from tests.test_cli_runs import oemtwin
+from tests.conftest import oemtwin
 from twin.dataset import in_validation, png8, visible_region
 
 SEEDS = ("--first-seed", "7100", "--frames", "2")

@@ -3,17 +3,11 @@
 
 import json
 import re
-import subprocess
-import sys
 
 import cv2
 import numpy as np
 
-
-def oemtwin(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True,
-                          text=True, timeout=timeout, check=False)
-
+from tests.conftest import oemtwin
 
 WIDTH_MM, HEIGHT_MM, RESOLUTION_UM = 4.0, 2.0, 10.0
 

@@ -1,18 +1,13 @@
 """Pictures from records: a run's plot (PNG, SVG), its replay (MP4), and clear errors."""
 
 import json
-import subprocess
-import sys
 from xml.etree import ElementTree
 
 import cv2
 import numpy as np
 import pytest
 
-
-def oemtwin(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True,
-                          text=True, timeout=timeout, check=False)
+from tests.conftest import oemtwin
 
 
 @pytest.fixture(scope="module")

@@ -4,14 +4,13 @@ paper-simulation end to end with each built-in planner."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
 import pytest
 
 from scenarios import load_scenario, scenario_sha256
+from tests.conftest import oemtwin
 from twin.mapping import LabeledMap
 from twin.planning.planner import (
     Discs,
@@ -103,11 +102,6 @@ def test_the_planner_choice_enters_the_scenario_hash_only_when_it_is_not_the_def
     assert scenario_sha256(default) == scenario_sha256(paper) != scenario_sha256(other)
 
 
-def _oemtwin(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True,
-                          text=True, timeout=timeout, check=False)
-
-
 def test_a_scenario_with_a_planner_that_cannot_be_built_exits_2_before_running(tmp_path) -> None:
     from importlib import resources
 
@@ -116,7 +110,7 @@ def test_a_scenario_with_a_planner_that_cannot_be_built_exits_2_before_running(t
     scenario.write_text(text.replace("roadmap_milestones = 600", 'roadmap_milestones = 600\n'
                                      'planner = "grid_astar"\nplanner_options = { cell_size = 3 }'))
     out = tmp_path / "run"
-    result = _oemtwin("run", str(scenario), "--out", str(out), "--quiet")
+    result = oemtwin("run", str(scenario), "--out", str(out), "--quiet")
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0 and "cell_size" in result.stderr
     assert not out.exists()  # nothing half-written
@@ -140,7 +134,7 @@ def test_a_planner_that_breaks_the_interface_mid_run_is_named() -> None:
 @pytest.mark.parametrize("name", ["grid_astar", "fmt_star", "rrt_star", "prioritized"])
 def test_paper_simulation_runs_end_to_end_with_each_built_in_planner(tmp_path, name) -> None:
     out = tmp_path / name
-    result = _oemtwin("run", "paper-simulation", "--planner", name, "--time-limit-s", "8",
+    result = oemtwin("run", "paper-simulation", "--planner", name, "--time-limit-s", "8",
                       "--out", str(out), "--quiet")
     assert result.returncode == 0, result.stderr
     record = json.loads((out / "result.json").read_text())
@@ -173,7 +167,7 @@ def test_planners_bench_writes_an_ompl_log_a_planner_arena_database_and_a_summar
 
     scen, _queries = _write_benchmark(tmp_path)
     out = tmp_path / "bench"
-    result = _oemtwin("planners", "bench", "--planner", "grid_astar", "--planner",
+    result = oemtwin("planners", "bench", "--planner", "grid_astar", "--planner",
                       "exact=grid_astar", "--options", 'exact={"cell_um": 100.0, "shortcut": false}',
                       "--planner", "prm_star", "--options", 'prm_star={"milestones": 500}',
                       "--scen", str(scen), "--scenario", "smoke", "--queries", "5",
@@ -217,18 +211,18 @@ def test_planners_bench_writes_an_ompl_log_a_planner_arena_database_and_a_summar
      "not a JSON object"),
 ])
 def test_planners_bench_refuses_bad_input_in_one_line(tmp_path, args, words) -> None:
-    result = _oemtwin("planners", "bench", *args, "--out", str(tmp_path / "out"))
+    result = oemtwin("planners", "bench", *args, "--out", str(tmp_path / "out"))
     assert result.returncode == 2 and words in result.stderr, result.stderr
     assert result.stderr.count("\n") == 1
     assert not (tmp_path / "out").exists()
 
 
 def test_planners_check_and_list_on_the_command_line() -> None:
-    listed = _oemtwin("planners", "list")
+    listed = oemtwin("planners", "list")
     assert listed.returncode == 0 and all(name in listed.stdout for name in BUILT_IN)
-    good = _oemtwin("planners", "check", "grid_astar", "--examples", "20")
+    good = oemtwin("planners", "check", "grid_astar", "--examples", "20")
     assert good.returncode == 0 and "every check passed" in good.stdout
-    bad = _oemtwin("planners", "check", "twin.testing.broken:IgnoresMovingObstacles",
+    bad = oemtwin("planners", "check", "twin.testing.broken:IgnoresMovingObstacles",
                    "--examples", "60")
     assert bad.returncode == 1 and "counterexample: PlanningProblem(" in bad.stderr
 

@@ -12,12 +12,7 @@ import pytest
 from scipy import stats
 
 from analysis.statistics import compare_samples, mean_ci, mean_std
-
-
-def oemtwin(*args, timeout=600, **kwargs):
-    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True,
-                          text=True, timeout=timeout, check=False, **kwargs)
-
+from tests.conftest import oemtwin
 
 TABLES = ("table.md", "table.csv", "summary.md", "summary.csv")
 RECORD = ("result.json", "events.jsonl", "trajectories.csv")
