@@ -188,3 +188,33 @@ def test_the_neighbour_grid_keeps_an_object_that_came_closer_within_the_tick():
     count = _gather_neighbours(1, pos[1, 0], pos[1, 1], reach_um, now, limits[0], limits[3], x0, y0,
                                cell_um, columns, starts, order, neighbours)
     assert 0 in neighbours[:count].tolist()
+
+
+def test_the_neighbour_grid_stays_small_for_objects_spread_far_apart():
+    """Small reaches over a wide spread: the table keeps to its budget of cells and still
+    finds exactly the neighbours of all pairs."""
+    rng = np.random.default_rng(3)
+    n, dt = 30, 0.002
+    radius, a_max, s_max = np.full(n, 2.0), np.full(n, 100.0), np.full(n, 1.0)
+    stop_um = np.zeros(n)
+    square = np.concatenate([rng.uniform(0.0, 1e7, (n - 10, 2)), rng.uniform(0.0, 50.0, (10, 2))])
+    line = square * [1.0, 0.0]  # all on one row
+    for pos in (square, line):
+        _check_all_pairs(pos, radius, a_max, s_max, stop_um, dt, max_cells=64 * n + 4096)
+
+
+def _check_all_pairs(pos, radius, a_max, s_max, stop_um, dt, max_cells):
+    from twin.steering import _gather_neighbours, _neighbour_grid
+
+    n = len(pos)
+    x0, y0, cell_um, columns, starts, order = _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um)
+    assert len(starts) <= max_cells + 1
+    neighbours = np.empty(n, np.int64)
+    for i in range(n):
+        reach_max = s_max[i] ** 2 / (2.0 * a_max[i]) + s_max[i] * dt + 2.0 * radius[i]
+        count = _gather_neighbours(i, pos[i, 0], pos[i, 1], reach_max, pos, radius, stop_um, x0,
+                                   y0, cell_um, columns, starts, order, neighbours)
+        offset = np.abs(pos - pos[i])
+        lim = reach_max + radius + stop_um
+        expected = {j for j in range(n) if j != i and offset[j, 0] < lim[j] and offset[j, 1] < lim[j]}
+        assert sorted(neighbours[:count].tolist()) == sorted(expected)

@@ -162,6 +162,12 @@ def _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um):
         x0, y0 = min(x0, pos[j, 0]), min(y0, pos[j, 1])
         x1, y1 = max(x1, pos[j, 0]), max(y1, pos[j, 1])
     cell = max(reach + extent + travel, 1e-6) * (1.0 + 1e-9) + 1e-9
+    # The table has a slot a cell: objects spread far apart with small reaches would make
+    # it huge. Wider cells hold more candidates but find the same neighbours (each is tested
+    # against its exact bound), so past a budget of cells the cell widens to fit it.
+    budget = 64 * n + 4096
+    while (int((x1 - x0) / cell) + 7) * (int((y1 - y0) / cell) + 7) > budget:
+        cell *= 2.0
     # Margins of two cells, so that keys of neighbouring cells never wrap into another row.
     x0, y0 = x0 - 2.0 * cell, y0 - 2.0 * cell
     columns = int((x1 - x0) / cell) + 4
