@@ -23,7 +23,8 @@ def reference(tmp_path_factory):
     """An uninterrupted sweep of smoke, seeds 0-3, on local processes."""
     out = tmp_path_factory.mktemp("reference") / "sweep"
     result = oemtwin("sweep", "smoke", "--repeats", "4", "--jobs", "2", "--out", str(out))
-    assert result.returncode == 0, result.stderr
+    failed = {str(p): p.read_text() for p in sorted(out.rglob("failed.json"))}
+    assert result.returncode == 0, (result.stderr, failed)
     return out
 
 
@@ -204,6 +205,18 @@ def test_runs_that_raise_are_recorded_failed_and_the_sweep_goes_on(tmp_path, cap
     # the failed runs are tried again by the next sweep of the same directory
     again = run_sweep(scenario, 2, out, executor=LocalProcesses(2), progress=False)
     assert again.ran == 2 and again.reused == 0
+
+
+def test_the_command_line_names_each_failed_run_and_exits_1(tmp_path):
+    out = tmp_path / "failing"
+    result = oemtwin("sweep", "smoke", "--set", "pathfinding.planner=tests.raising_planner:Raises",
+                     "--repeats", "2", "--quiet", "--out", str(out))
+    assert result.returncode == 1
+    for seed in (0, 1):
+        run_dir = out / "pathfinding.planner=tests.raising_planner_Raises" / f"seed-{seed:04d}"
+        assert (run_dir / "failed.json").is_file()
+        assert (f"oemtwin: {run_dir} failed: RuntimeError: this planner always raises"
+                in result.stderr)
 
 
 class KillsItsReader:

@@ -367,6 +367,9 @@ def _main(argv: list[str] | None) -> int:
         finally:
             executor.close()
         print(report.markdown, end="")
+        for run_dir, error in report.failures:  # even with --quiet: a failure is never silent
+            print(f"oemtwin: {run_dir} failed: {error} (its failed.json holds the traceback)",
+                  file=sys.stderr)
         if not args.quiet:
             failed = f", {report.failed} failed" if report.failed else ""
             print(f"oemtwin: {report.ran} runs{failed} ({report.reused} already recorded) on "

@@ -56,6 +56,7 @@ class SweepReport:
     reused: int
     failed: int
     wall_s: float
+    failures: tuple[tuple[Path, str], ...] = ()  # (run directory, one-line error) of this sweep's failed runs
 
 
 def seed_dir(cell_dir: Path, seed: int) -> Path:
@@ -164,12 +165,13 @@ def run_sweep(scenario: Scenario, repeats: int, out_dir: Path,
                     record_dirs[(index, seed)] = seed_dir(cell_dir, seed)
         total = len(cells) * repeats
         executor = executor or LocalProcesses()
-        failed = 0
+        failures: list[tuple[Path, str]] = []
         with SweepProgress(len(tasks), total - len(tasks), executor.capacity(), progress) as bar:
             try:
                 for (index, seed), outcome in executor.run(tasks, record_dirs):
                     _store(outcome, seed_dir(cell_dirs[index], seed), hashes[index])
-                    failed += outcome.failed
+                    if outcome.failed:
+                        failures.append((seed_dir(cell_dirs[index], seed), str(outcome.error)))
                     bar.finished(outcome.failed)
                     on_outcome(cells[index][0], outcome)
             except KeyboardInterrupt:
@@ -180,8 +182,8 @@ def run_sweep(scenario: Scenario, repeats: int, out_dir: Path,
         markdown = _write_tables(scenario, cells, cell_dirs, hashes, results, out_dir)
     finally:
         lock.release()
-    return SweepReport(markdown, len(tasks), total - len(tasks), failed,
-                       time.perf_counter() - started)
+    return SweepReport(markdown, len(tasks), total - len(tasks), len(failures),
+                       time.perf_counter() - started, tuple(failures))
 
 
 def _cell_result(cell: Cell, cell_dir: Path, sha: str, repeats: int) -> CellResult:
