@@ -9,10 +9,11 @@ numpy and numba.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from numerics.compiled import cached_njit
 
 
-@njit(cache=True)
+@cached_njit()
 def _pairwise_block(a: np.ndarray, start: int, count: int) -> float:
     """numpy's pairwise sum of at most 128 terms: in order below 8, else 8 running sums."""
     if count < 8:
@@ -34,7 +35,7 @@ def _pairwise_block(a: np.ndarray, start: int, count: int) -> float:
     return total
 
 
-@njit(cache=True)
+@cached_njit()
 def pairwise_sum(a: np.ndarray) -> float:
     """``np.add.reduce`` of a contiguous float64 vector, rounded as numpy rounds it: blocks
     of at most 128 terms, and past that the two halves (the first a multiple of 8) added.

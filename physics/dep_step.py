@@ -15,12 +15,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from numerics.compiled import cached_njit
 from numerics.pairwise import pairwise_sum
 
 
-@njit(cache=True)
+@cached_njit()
 def trap_geometry(oem_xy: np.ndarray, pattern_xy: np.ndarray,
                   saturation_um: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Offsets (n, k, 2) from each OEM to each pattern, distances d (n, k) and d / saturation."""
@@ -39,7 +39,7 @@ def trap_geometry(oem_xy: np.ndarray, pattern_xy: np.ndarray,
     return delta, d, ratio
 
 
-@njit(cache=True)
+@cached_njit()
 def trap_sums(delta: np.ndarray, d: np.ndarray, tanh_ratio: np.ndarray, oem_theta: np.ndarray,
               pattern_theta: np.ndarray, force_scale_pn: float, torque_scale_pn_um: float,
               capture_radius_um: float, fade_um: float, force_out: np.ndarray,
@@ -63,7 +63,7 @@ def trap_sums(delta: np.ndarray, d: np.ndarray, tanh_ratio: np.ndarray, oem_thet
         torque_out[i] = pairwise_sum(torque_terms)
 
 
-@njit(cache=True)
+@cached_njit()
 def flow_modes(projected: np.ndarray, angular_rate: np.ndarray, t_s: float, phase: np.ndarray,
                amplitude: np.ndarray) -> np.ndarray:
     """``cos(k.x + w t + phase) * a`` (n, modes) from ``projected`` = k.x (n, modes)."""
@@ -74,7 +74,7 @@ def flow_modes(projected: np.ndarray, angular_rate: np.ndarray, t_s: float, phas
     return out
 
 
-@njit(cache=True)
+@cached_njit()
 def velocity_forces(force: np.ndarray, torque: np.ndarray, xy: np.ndarray,
                     patch_xy: np.ndarray, patch_radius_um: np.ndarray, is_oem: np.ndarray,
                     patch_drag_factor: float, drag: np.ndarray, rot_drag: np.ndarray, flow_x: np.ndarray,
@@ -108,7 +108,7 @@ def velocity_forces(force: np.ndarray, torque: np.ndarray, xy: np.ndarray,
         rows_out[row, torque_col] = moment[i] * (omega - omega_now[i]) / step_s
 
 
-@njit(cache=True)
+@cached_njit()
 def pull_state(rows: np.ndarray, row_of_body: np.ndarray, angle_col: int, position_col: int,
                velocity_col: int, omega_col: int, n_oems: int, xy: np.ndarray, theta: np.ndarray,
                velocity: np.ndarray, omega: np.ndarray, travelled_um: np.ndarray) -> None:

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from numba import njit
 
+from numerics.compiled import cached_njit
 from physics.device_map import DeviceMap, KeepOut
 
 
@@ -62,7 +62,7 @@ class KinematicWorld:
         """Nothing to integrate: OEMs move only when a pattern is shown."""
 
 
-@njit(cache=True)
+@cached_njit()
 def _capture_sequence(counts: np.ndarray, xy: np.ndarray, theta: np.ndarray, radius: float,
                       oem_xy: np.ndarray, oem_theta: np.ndarray, travelled: np.ndarray) -> None:
     start = 0
@@ -73,7 +73,7 @@ def _capture_sequence(counts: np.ndarray, xy: np.ndarray, theta: np.ndarray, rad
         start += count
 
 
-@njit(cache=True)
+@cached_njit()
 def _capture(pattern_xy: np.ndarray, pattern_theta: np.ndarray, radius: float, oem_xy: np.ndarray,
              oem_theta: np.ndarray, travelled: np.ndarray) -> None:
     """Each pattern captures the OEM nearest to it within ``radius`` (it jumps to the

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from numba import njit
+
+from numerics.compiled import cached_njit
 
 
 def distort_normalised(xy: np.ndarray, camera_matrix: np.ndarray, dist_coeffs: np.ndarray
@@ -32,7 +33,7 @@ def distort_normalised(xy: np.ndarray, camera_matrix: np.ndarray, dist_coeffs: n
     return out
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def _distort(xy, k1, k2, p1, p2, k3, fx, fy, cx, cy, out):
     # OpenCV's cvProjectPoints2Internal with R = I, t = 0, z = 1 and no tilt; the terms that it
     # adds or multiplies by exactly 0 or 1 for these models are left out (they change no bit).

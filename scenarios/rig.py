@@ -21,8 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from numerics.compiled import cached_njit
 from scenarios.schema import Drawn, Scenario, central
 
 STREAM_RIG = 107  # SeedSequence spawn key of the rig's parameter draws (see hardware/simulated.py)
@@ -33,7 +33,7 @@ def _rotation(theta_rad: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def _undistort(undone: np.ndarray, half_x: float, half_y: float, k1: float, steps: int
                ) -> np.ndarray:
     """The fixed point rel = undone - (distort(rel) - rel), ``steps`` steps from undone (|k1|

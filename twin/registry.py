@@ -11,8 +11,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from numerics.compiled import cached_njit
 from numerics.pairwise import pairwise_sum
 from twin.steering import KIND_OEM, KIND_WANDERER
 
@@ -107,7 +107,7 @@ class Movers:
         return _polyline_length_um(self.pos[oem], self.paths[oem], int(self.path_node[oem]), m)
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def _polyline_length_um(start: np.ndarray, nodes: np.ndarray, first: int, end: int) -> float:
     """Length of start, nodes[first], ..., nodes[end - 1], rounded as numpy's
     ``sum(norm(diff(points), axis=1))`` rounds it (each segment sqrt(dx^2 + dy^2), the

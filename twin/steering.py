@@ -36,14 +36,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from numerics.compiled import cached_njit
 
 KIND_OEM = 0
 KIND_WANDERER = 1
 ROTATE_FIRST_TOLERANCE_RAD = 0.05
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def _wrap(angle: float) -> float:
     shifted = angle + math.pi
     if 0.0 <= shifted < 2.0 * math.pi:  # the usual case; exactly what % gives, without fmod
@@ -51,7 +52,7 @@ def _wrap(angle: float) -> float:
     return shifted % (2.0 * math.pi) - math.pi
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def _clearance(clear_map: np.ndarray, res: float, x: float, y: float) -> float:
     col = int(math.floor(x / res))
     row = int(math.floor(y / res))
@@ -61,7 +62,7 @@ def _clearance(clear_map: np.ndarray, res: float, x: float, y: float) -> float:
     return clear_map[row, col] - res
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def static_capsule_clear(clear_map: np.ndarray, res: float, px: float, py: float, dx: float,
                          dy: float, length: float, radius: float) -> bool:
     """True if a disc of ``radius`` swept from p along unit d for ``length`` stays in free space.
@@ -83,7 +84,7 @@ def static_capsule_clear(clear_map: np.ndarray, res: float, px: float, py: float
         c = _clearance(clear_map, res, px + t * dx, py + t * dy)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def _dynamic_capsule_clear(i: int, pos: np.ndarray, radius: np.ndarray, stop_um: np.ndarray,
                            neighbours: np.ndarray, n_neighbours: int, dx: float, dy: float,
                            length: float) -> bool:
@@ -106,12 +107,12 @@ def _dynamic_capsule_clear(i: int, pos: np.ndarray, radius: np.ndarray, stop_um:
     return True
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def _inside_box(box: np.ndarray, x: float, y: float) -> bool:
     return box[0] <= x <= box[2] and box[1] <= y <= box[3]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def _clamp2(x: float, y: float, limit: float) -> tuple[float, float]:
     norm = math.hypot(x, y)
     if norm > limit and norm > 0.0:
@@ -119,7 +120,7 @@ def _clamp2(x: float, y: float, limit: float) -> tuple[float, float]:
     return x, y
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def _clamp2_norm(x: float, y: float, limit: float) -> tuple[float, float, float]:
     """:func:`_clamp2` and the hypot of what it returns (computed once when it is unchanged)."""
     norm = math.hypot(x, y)
@@ -129,7 +130,7 @@ def _clamp2_norm(x: float, y: float, limit: float) -> tuple[float, float, float]
     return x, y, norm
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, res, bounded, box,
                 dx, dy, length) -> bool:
     px, py = pos[i, 0], pos[i, 1]
@@ -140,7 +141,7 @@ def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, re
     return _dynamic_capsule_clear(i, pos, radius, stop_um, neighbours, n_neighbours, dx, dy, length)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um):
     """A uniform grid over the objects for the neighbour search, as a table of cell starts.
 
@@ -191,7 +192,7 @@ def _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um):
     return x0, y0, cell, columns, starts, order
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@cached_njit(nogil=True, error_model="numpy", inline="always")
 def _gather_neighbours(i, px, py, reach_max, pos, radius, stop_um, grid_x0, grid_y0, cell_um,
                        columns, starts, order, neighbours) -> int:
     """Every object j != i within ``reach_max + radius[j] + stop_um[j]`` of (px, py) on both
@@ -213,7 +214,7 @@ def _gather_neighbours(i, px, py, reach_max, pos, radius, stop_um, grid_x0, grid
     return count
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius,
                     kind, enabled, bounded, box, allow_reverse, paths, path_len, path_node,
                     path_radius, clear_map, res, wander_draws, draw_index, wander_rate_rad,
@@ -233,7 +234,7 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
           travelled, _speeds(vel))
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def _speeds(vel):
     speed_um_s = np.empty(vel.shape[0])
     for j in range(vel.shape[0]):
@@ -241,7 +242,7 @@ def _speeds(vel):
     return speed_um_s
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
           enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
           res, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2,
@@ -397,7 +398,7 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
         omega[i] = w1
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@cached_njit(nogil=True, error_model="numpy")
 def kinematics_ticks(count, dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max,
                      radius, kind, enabled, bounded, box, allow_reverse, paths, path_len,
                      path_node, path_radius, clear_map, res, wander_draws, first_draw,

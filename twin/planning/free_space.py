@@ -16,13 +16,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from numerics.compiled import cached_njit
 from twin.planning.planner import Discs, PlanningWorld
 from twin.steering import static_capsule_clear
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def _segment_clear(clear_map, res, ax, ay, bx, by, radius) -> bool:
     dx, dy = bx - ax, by - ay
     length = math.hypot(dx, dy)
@@ -31,7 +31,7 @@ def _segment_clear(clear_map, res, ax, ay, bx, by, radius) -> bool:
     return static_capsule_clear(clear_map, res, ax, ay, dx / length, dy / length, length, radius)
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def segments_clear_of_map(clear_map, res, a, b, radius) -> np.ndarray:
     """clear[s]: a disc of ``radius`` swept along segment a[s]-b[s] stays in free space."""
     clear = np.empty(a.shape[0], np.bool_)
@@ -40,7 +40,7 @@ def segments_clear_of_map(clear_map, res, a, b, radius) -> np.ndarray:
     return clear
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def segments_hit_discs(a: np.ndarray, b: np.ndarray, centres: np.ndarray, reach: np.ndarray
                        ) -> np.ndarray:
     """hit[s] is True if segment a[s]-b[s] passes closer than reach[d] to any centre[d]."""

@@ -21,8 +21,8 @@ import heapq
 import math
 
 import numpy as np
-from numba import njit
 
+from numerics.compiled import cached_njit
 from twin.planning.free_space import FreeSpace, segments_clear_of_map
 from twin.planning.planner import Discs, PlanningWorld
 from twin.planning.search import parent_chain
@@ -31,7 +31,7 @@ from twin.planning.search import parent_chain
 _STEPS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], np.int64)
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def _cell_steps(free: np.ndarray, clear_map: np.ndarray, res: float, cell_um: float,
                 radius: float, steps: np.ndarray) -> np.ndarray:
     """ok[r, c, k]: the step k from cell (r, c) is allowed."""
@@ -57,7 +57,7 @@ def _cell_steps(free: np.ndarray, clear_map: np.ndarray, res: float, cell_um: fl
     return ok
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def _discs_block(rows: int, cols: int, cell_um: float, centres: np.ndarray, reach: np.ndarray
                  ) -> np.ndarray:
     """blocked[r, c]: cell (r, c)'s centre is closer than reach[d] + half a cell diagonal to
@@ -79,7 +79,7 @@ def _discs_block(rows: int, cols: int, cell_um: float, centres: np.ndarray, reac
     return blocked
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def _astar(step_ok, blocked, cell_um, steps, start_cells, start_costs, goal_cells, goal_costs,
            goal_x, goal_y):
     """Cells (row, col) from a start cell to a goal cell, cheapest with the link costs; empty

@@ -19,12 +19,12 @@ from types import TracebackType
 from typing import Any, Self
 
 import numpy as np
-from numba import njit
 
+from numerics.compiled import cached_njit
 from twin.planning.planner import Discs
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def state_valid(clearance_um, resolution_um, threshold_um, centres, reach, x, y) -> bool:
     col, row = int(x / resolution_um), int(y / resolution_um)
     if not (0 <= row < clearance_um.shape[0] and 0 <= col < clearance_um.shape[1]
@@ -37,7 +37,7 @@ def state_valid(clearance_um, resolution_um, threshold_um, centres, reach, x, y)
     return True
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def motion_valid(clearance_um, resolution_um, threshold_um, centres, reach, longest_segment_um,
                  x1, y1, x2, y2) -> bool:
     """OMPL's DiscreteMotionValidator on a 2-D real vector space, to the bit: the end state,

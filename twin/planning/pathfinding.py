@@ -18,16 +18,16 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
 from scipy.spatial import cKDTree
 
+from numerics.compiled import cached_njit
 from twin.planning.free_space import FreeSpace
 from twin.planning.ompl_space import OmplSpace
 from twin.planning.planner import Discs, PlanningWorld, path_length_um
 from twin.planning.search import parent_chain
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def _grid_edges(a, b, cell_um, n_cols, n_rows):
     """CSR of roadmap edges per grid cell (an edge lists in every cell its bounding box meets)."""
     counts = np.zeros(n_cols * n_rows + 1, np.int64)
@@ -53,7 +53,7 @@ def _grid_edges(a, b, cell_um, n_cols, n_rows):
     return counts, out
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_rows, centres, reach,
                             stamp):
     """Indices of edges passing closer than reach[d] to some centre[d] (each edge once), and
@@ -88,7 +88,7 @@ def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_row
     return found[:count].copy(), upto
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def _astar(xy, indptr, indices, weights, edge_ids, edge_ok, start_nodes, start_costs,
            goal_nodes, goal_costs, goal_xy):
     """A* on the roadmap with virtual start and goal; returns the node sequence (may be empty)."""

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from numerics.compiled import cached_njit
 
 
-@njit(cache=True, nogil=True)
+@cached_njit(nogil=True)
 def parent_chain(parent: np.ndarray, goal: int) -> np.ndarray:
     """The nodes from a start to ``goal``'s parent, start first: ``parent[v]`` is v's
     predecessor, -1 at a start, -2 where never reached (then the chain is empty)."""

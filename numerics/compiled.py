@@ -1,0 +1,85 @@
+"""Numba's ``njit`` with an on-disk cache that processes may share while they compile.
+
+Numba's cache (``cache=True``) is not safe when two processes compile the same function at
+once: each reads the function's index, picks the first free data-file number and writes
+index and data separately, so one process's index can name the other's machine code for
+another signature (numba issue #10128). A call of that signature then runs code compiled
+for other argument types: a wrong number or a crash, from then on for every process that
+loads the cache. A sweep's runs start together, often on a cache that an install or an
+edit has just made cold, so this is not rare here.
+
+:func:`cached_njit` compiles as ``numba.njit(cache=True, ...)`` does, but each compile
+(cache lookup, compilation and save, callees compiled on the way included) holds one lock
+file shared by every process of this user on this machine, so the index and data files
+are only ever read and written by one process at a time. Warm calls never take it.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import tempfile
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numba
+from numba.core.dispatcher import Dispatcher
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+LOCK_PATH = Path(tempfile.gettempdir()) / f"oemtwin-numba-cache-{os.getuid()}.lock"
+_process_lock = threading.RLock()  # the file lock is per process: threads nest through this
+_depth = 0
+_lock_fd = -1
+
+
+@contextmanager
+def cache_lock() -> Iterator[None]:
+    """Hold the machine-wide compile lock (re-entrant within a process)."""
+    global _depth, _lock_fd
+    with _process_lock:
+        if _depth == 0:
+            # Read-only is enough for flock, and lets the file's mode be whatever it is.
+            _lock_fd = os.open(LOCK_PATH, os.O_RDONLY | os.O_CREAT, 0o600)
+            try:
+                fcntl.flock(_lock_fd, fcntl.LOCK_EX)
+            except BaseException:
+                os.close(_lock_fd)
+                raise
+        _depth += 1
+        try:
+            yield
+        finally:
+            _depth -= 1
+            if _depth == 0:
+                os.close(_lock_fd)  # closing the descriptor releases the lock
+                _lock_fd = -1
+
+
+def _locked(dispatcher: Dispatcher) -> Dispatcher:
+    unlocked_compile = dispatcher.compile
+
+    def compile_under_lock(sig: Any) -> Any:
+        with cache_lock():
+            return unlocked_compile(sig)
+
+    # Every path to a new overload (a call, a caller's typing, a recompile) goes through
+    # the dispatcher's compile method, so an instance attribute covers them all.
+    dispatcher.compile = compile_under_lock  # type: ignore[method-assign]
+    dispatcher.compiles_under_cache_lock = True  # type: ignore[attr-defined]
+    return dispatcher
+
+
+def cached_njit(**options: Any) -> Callable[[F], F]:
+    """``numba.njit(cache=True, **options)`` whose compilations hold :func:`cache_lock`."""
+    if "cache" in options:
+        raise TypeError("cached_njit always caches; do not pass cache=")
+
+    def decorate(function: F) -> F:
+        dispatcher = numba.njit(cache=True, **options)(function)
+        return _locked(dispatcher)  # type: ignore[return-value]
+
+    return decorate

@@ -1,0 +1,68 @@
+"""Numba's on-disk cache shared by processes that compile at once (numerics/compiled.py)."""
+
+import importlib
+import pkgutil
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+
+import numpy as np
+from numba.core.dispatcher import Dispatcher
+
+from numerics.compiled import LOCK_PATH
+
+PACKAGES = ("numerics", "physics", "scenarios", "twin", "hardware", "analysis")
+# Holds the compile lock until stdin closes; says "held" once it has it.
+HOLDER = ("import sys; from numerics.compiled import cache_lock\n"
+          "with cache_lock():\n"
+          "    print('held', flush=True); sys.stdin.read()\n")
+
+
+@contextmanager
+def lock_held_by_another_process():
+    with subprocess.Popen([sys.executable, "-c", HOLDER], stdin=subprocess.PIPE,
+                          stdout=subprocess.PIPE, text=True) as holder:
+        assert holder.stdout.readline() == "held\n"
+        yield
+        holder.stdin.close()  # the holder lets go
+
+
+def test_every_compiled_function_of_the_project_compiles_under_the_cache_lock():
+    """A plain ``njit(cache=True)`` would bring numba's cross-process cache race back."""
+    dispatchers = {}
+    for package in PACKAGES:
+        root = importlib.import_module(package)
+        for info in pkgutil.walk_packages(root.__path__, f"{package}."):
+            module = importlib.import_module(info.name)
+            for name, value in vars(module).items():
+                if isinstance(value, Dispatcher) and value.__module__ == info.name:
+                    dispatchers[f"{info.name}.{name}"] = value
+    assert len(dispatchers) >= 30  # the kernels of steering, planning, physics and the rig
+    unlocked = [name for name, d in dispatchers.items()
+                if not getattr(d, "compiles_under_cache_lock", False)]
+    assert unlocked == []
+
+
+def test_a_compilation_waits_while_another_process_holds_the_lock(tmp_path, monkeypatch):
+    (tmp_path / "lock_probe.py").write_text(
+        "from numerics.compiled import cached_njit\n\n"
+        "@cached_njit()\n"
+        "def doubled_sum(a):\n"
+        "    return 2.0 * a.sum()\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    probe = importlib.import_module("lock_probe")
+    results = []
+    caller = threading.Thread(target=lambda: results.append(probe.doubled_sum(np.ones(3))))
+    with lock_held_by_another_process():
+        caller.start()
+        time.sleep(3.0)  # compiling and saving this function alone takes well under that
+        assert caller.is_alive() and not list(tmp_path.glob("__pycache__/*.nbi"))
+    caller.join(timeout=120)
+    assert results == [6.0]
+    assert list(tmp_path.glob("__pycache__/lock_probe.doubled_sum-*.nbi"))  # saved once free
+    assert LOCK_PATH.exists()
+    # warm calls do not take the lock: they answer while another process holds it
+    with lock_held_by_another_process():
+        assert probe.doubled_sum(np.ones(4)) == 8.0
