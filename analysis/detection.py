@@ -5,12 +5,15 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 
 def match_detections(found_xy: np.ndarray, truth_xy: np.ndarray, gate_px: float
                      ) -> list[tuple[int, int]]:
     """One-to-one (found, truth) pairs of least total distance, each within ``gate_px``."""
+    # here, not at import: scipy.optimize takes a third of a second to load, and every run
+    # imports this module while only vision runs score detections
+    from scipy.optimize import linear_sum_assignment
+
     found_xy = np.asarray(found_xy, float).reshape(-1, 2)
     truth_xy = np.asarray(truth_xy, float).reshape(-1, 2)
     if len(found_xy) == 0 or len(truth_xy) == 0:

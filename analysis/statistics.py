@@ -7,8 +7,6 @@ import math
 import warnings
 from dataclasses import dataclass
 
-from scipy import stats
-
 CONFIDENCE = 0.95
 
 
@@ -24,6 +22,9 @@ def mean_ci(values: list[float]) -> tuple[float, float] | None:
     """Student-t 95 % confidence interval of the mean; None for fewer than two values."""
     if len(values) < 2:
         return None
+    from scipy import stats  # here, not at import: scipy.stats takes half a second to load,
+    # and every run imports this module (its metrics) while only tables need intervals
+
     mean, std = mean_std(values)
     half = float(stats.t.ppf(0.5 + CONFIDENCE / 2, len(values) - 1)) * std / math.sqrt(len(values))
     return mean - half, mean + half
@@ -46,6 +47,8 @@ class Comparison:
 def compare_samples(a: list[float], b: list[float]) -> Comparison:
     """Difference of means (B - A) with Welch's 95 % interval, and a two-sided Mann-Whitney U
     test (no assumption of normality: Table-I rates are bounded and often tied)."""
+    from scipy import stats  # see mean_ci
+
     mean_a, std_a = mean_std(a)
     mean_b, std_b = mean_std(b)
     difference = mean_b - mean_a

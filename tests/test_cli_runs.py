@@ -185,3 +185,22 @@ def test_help_and_a_bad_scenario_file_need_neither_opencv_nor_numba(tmp_path):
                                 text=True, timeout=120, check=False)
         assert result.stdout.split()[-3:] == [code, "False", "False"], result.stdout + result.stderr
     assert result.stderr == ""
+
+
+def test_a_run_loads_scipy_stats_only_for_tables():
+    """A run's process (and the sweep's fork server) imports twin.run: scipy.stats (half a
+    second) waits until a table needs a confidence interval, then works."""
+    from scipy import stats
+
+    probe = ("import sys, twin.run\n"
+             "print('scipy.stats' in sys.modules)\n"
+             "from analysis.statistics import mean_ci\n"
+             "low, high = mean_ci([1.0, 2.0, 3.0])\n"
+             "print(low, high, 'scipy.stats' in sys.modules)\n")
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                            timeout=120, check=True)
+    before, after = result.stdout.splitlines()
+    low, high, loaded = after.split()
+    assert before == "False" and loaded == "True"
+    half = stats.t.ppf(0.975, 2) / 3**0.5  # Student's t, 2 degrees of freedom; sd 1
+    assert (float(low), float(high)) == (2 - half, 2 + half)
