@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from numerics.compiled import cached_njit
+from numerics.pixels import MaskPixels
 from physics.device_map import DeviceMap, KeepOut
 
 
@@ -139,14 +140,14 @@ def place_discs(
     if labels_count <= 1:
         raise ValueError(f"no free space for discs of radius {radius_um} um")
     largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    rows, cols = np.nonzero(labels == largest)
+    pixels = MaskPixels(labels == largest)
     placed: list[np.ndarray] = [] if existing_xy_um is None else list(existing_xy_um)
     chosen: list[np.ndarray] = []
     for _ in range(count * 400):
         if len(chosen) == count:
             break
-        k = int(rng.integers(len(rows)))
-        xy = np.array([(cols[k] + 0.5) * resolution_um, (rows[k] + 0.5) * resolution_um])
+        row, col = pixels.row_col(int(rng.integers(len(pixels))))
+        xy = np.array([(col + 0.5) * resolution_um, (row + 0.5) * resolution_um])
         if any(b.x0_um <= xy[0] <= b.x1_um and b.y0_um <= xy[1] <= b.y1_um for b in keep_out):
             continue
         if placed and np.min(np.linalg.norm(np.asarray(placed) - xy, axis=1)) < min_gap_um:

@@ -32,3 +32,20 @@ def test_the_remaining_path_length_is_path_length_um_of_the_path_ahead(nodes, da
 def test_no_path_has_no_remaining_length():
     m = oem_movers([[5.0, 5.0]])
     assert m.remaining_um(0) == path_length_um(m.path_of(0)) == np.inf
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 40), st.integers(1, 40), st.floats(0.0, 1.0), st.integers(0, 2**32 - 1),
+       st.booleans())
+def test_mask_pixels_are_numpy_nonzero_s_in_its_order(rows, cols, share, seed, strided):
+    """What the placements and the roadmap's sampler draw: pixel k is np.nonzero's k-th."""
+    from numerics.pixels import MaskPixels
+
+    mask = np.random.default_rng(seed).uniform(size=(rows, cols)) < share
+    if strided:  # a view, as a slice of a larger map would be
+        mask = np.repeat(mask, 2, axis=1)[:, ::2]
+    pixels = MaskPixels(mask)
+    expected_rows, expected_cols = np.nonzero(mask)
+    assert len(pixels) == len(expected_rows)
+    assert [pixels.row_col(k) for k in range(len(pixels))] == \
+        list(zip(expected_rows.tolist(), expected_cols.tolist()))

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from numerics.pixels import MaskPixels
+
 
 @dataclass(frozen=True)
 class LabeledMap:
@@ -66,8 +68,8 @@ class LabeledMap:
                            ) -> np.ndarray:
         """``count`` points (um) in ``region``, at least ``min_gap_um`` from each other and from
         ``avoid_xy_um``, outside the keep-out boxes. Raises ValueError if the region is too full."""
-        rows, cols = np.nonzero(region)
-        if len(rows) == 0:
+        pixels = MaskPixels(region)
+        if len(pixels) == 0:
             raise ValueError("the free space is empty")
         taken = [np.asarray(p, float) for p in avoid_xy_um]
         out: list[np.ndarray] = []
@@ -76,8 +78,8 @@ class LabeledMap:
             attempts += 1
             if attempts > 500 * max(count, 1):
                 raise ValueError(f"could place only {len(out)} of {count} objects in free space")
-            k = int(rng.integers(len(rows)))
-            p = np.array([(cols[k] + 0.5) * self.resolution_um, (rows[k] + 0.5) * self.resolution_um])
+            row, col = pixels.row_col(int(rng.integers(len(pixels))))
+            p = np.array([(col + 0.5) * self.resolution_um, (row + 0.5) * self.resolution_um])
             if any(x0 <= p[0] <= x1 and y0 <= p[1] <= y1 for x0, y0, x1, y1 in keep_out_boxes_um):
                 continue
             if taken and float(np.min(np.linalg.norm(np.asarray(taken) - p, axis=1))) < min_gap_um:

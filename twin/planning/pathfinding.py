@@ -21,6 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from numerics.compiled import cached_njit
+from numerics.pixels import MaskPixels
 from twin.planning.free_space import FreeSpace
 from twin.planning.ompl_space import OmplSpace
 from twin.planning.planner import Discs, PlanningWorld, path_length_um
@@ -150,10 +151,10 @@ def _starts_with(discs: Discs, head: Discs) -> bool:
     return len(discs) >= len(head) and _common_rows(discs, head) == len(head)
 
 
-def medial_pixels(clearance_um: np.ndarray, threshold_um: float) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, cols) of free pixels on the medial axis: the clearance is a ridge there (no
-    lower than both neighbours along some direction, higher than one), at least
-    ``threshold_um``. In a corridor they are its centre line, however narrow."""
+def medial_mask(clearance_um: np.ndarray, threshold_um: float) -> np.ndarray:
+    """The free pixels on the medial axis: the clearance is a ridge there (no lower than
+    both neighbours along some direction, higher than one), at least ``threshold_um``. In a
+    corridor they are its centre line, however narrow."""
     c = np.pad(clearance_um, 1, constant_values=0.0)
     here = c[1:-1, 1:-1]
     ridge = np.zeros(here.shape, bool)
@@ -162,8 +163,7 @@ def medial_pixels(clearance_um: np.ndarray, threshold_um: float) -> tuple[np.nda
         before = c[1 - dr:1 - dr + rows, 1 - dc:1 - dc + cols]
         after = c[1 + dr:1 + dr + rows, 1 + dc:1 + dc + cols]
         ridge |= (here >= before) & (here >= after) & ((here > before) | (here > after))
-    rows_out, cols_out = np.nonzero(ridge & (here >= threshold_um))
-    return np.asarray(rows_out), np.asarray(cols_out)
+    return ridge & (here >= threshold_um)
 
 
 def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius_um: float,
@@ -178,12 +178,12 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
 
     with OmplSpace(clearance_um, resolution_um, radius_um) as problem:
         threshold = problem.threshold_um
-        free_rows, free_cols = np.nonzero(clearance_um >= threshold)
-        if len(free_rows) == 0:
+        free = MaskPixels(clearance_um >= threshold)
+        if len(free) == 0:
             raise ValueError("the map has no free space for an OEM")
-        medial_rows, medial_cols = (medial_pixels(clearance_um, threshold) if medial_fraction > 0
-                                    else (free_rows[:0], free_cols[:0]))
-        if len(medial_rows) == 0:
+        medial = MaskPixels(medial_mask(clearance_um, threshold) if medial_fraction > 0
+                            else np.zeros((1, 1), bool))
+        if len(medial) == 0:
             medial_fraction = 0.0
 
         class SeededSampler(ob.ValidStateSampler):
@@ -194,13 +194,13 @@ def grow_prm_star_roadmap(clearance_um: np.ndarray, resolution_um: float, radius
                 self.setName("seeded")
 
             def sample(self, state: Any) -> bool:
-                rows, cols = free_rows, free_cols
+                pixels = free
                 if medial_fraction > 0.0 and rng.uniform() < medial_fraction:
-                    rows, cols = medial_rows, medial_cols
-                k = int(rng.integers(len(rows)))
+                    pixels = medial
+                row, col = pixels.row_col(int(rng.integers(len(pixels))))
                 jitter = rng.uniform(0.0, resolution_um, 2)
-                state_x = cols[k] * resolution_um + jitter[0]
-                state_y = rows[k] * resolution_um + jitter[1]
+                state_x = col * resolution_um + jitter[0]
+                state_y = row * resolution_um + jitter[1]
                 state[0] = state_x
                 state[1] = state_y
                 col, row = int(state_x / resolution_um), int(state_y / resolution_um)
