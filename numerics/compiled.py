@@ -31,6 +31,7 @@ from numba.core.dispatcher import Dispatcher
 F = TypeVar("F", bound=Callable[..., Any])
 
 LOCK_PATH = Path(tempfile.gettempdir()) / f"oemtwin-numba-cache-{os.getuid()}.lock"
+_DISPATCHERS: list[Dispatcher] = []  # every cached_njit function, in definition order
 _process_lock = threading.RLock()  # the file lock is per process: threads nest through this
 _depth = 0
 _lock_fd = -1
@@ -79,7 +80,26 @@ def cached_njit(**options: Any) -> Callable[[F], F]:
         raise TypeError("cached_njit always caches; do not pass cache=")
 
     def decorate(function: F) -> F:
-        dispatcher = numba.njit(cache=True, **options)(function)
-        return _locked(dispatcher)  # type: ignore[return-value]
+        dispatcher = _locked(numba.njit(cache=True, **options)(function))
+        _DISPATCHERS.append(dispatcher)
+        return dispatcher  # type: ignore[return-value]
 
     return decorate
+
+
+def load_cached_overloads() -> int:
+    """Load into this process every overload that numba's cache holds, for this machine, of
+    every :func:`cached_njit` function defined so far; returns how many. A process that
+    forks workers calls it once, so that no worker loads them again (about half a second a
+    run); nothing is compiled that the cache does not list."""
+    loaded = 0
+    for dispatcher in _DISPATCHERS:
+        magic = dispatcher.targetctx.codegen().magic_tuple()  # type: ignore[attr-defined]
+        with cache_lock():
+            index = dispatcher._cache._cache_file._load_index()  # type: ignore[attr-defined]
+        for key in index:
+            signature, machine = key[0], key[1]
+            if machine == magic:  # a cache shared with other CPUs lists theirs too
+                dispatcher.compile(signature)
+                loaded += 1
+    return loaded

@@ -5,8 +5,9 @@ before it (OMPL's generator is seeded once a process, numba and module state sta
 process), and whoever asked for the run writes its record. Two ways to get that process:
 
 * :func:`run_in_forked_process` (local sweeps): forked from a warm fork server
-  (``multiprocessing``'s forkserver) that has imported the simulation once and run nothing,
-  so a run does not pay the interpreter's start and the imports (about 1.7 s) again.
+  (``multiprocessing``'s forkserver) that has imported the simulation and loaded its
+  compiled kernels once (``twin.fork_server_preload``) and run nothing, so a run does not
+  pay the interpreter's start, the imports and the kernels' loading (about 1.5 s) again.
 * :func:`run_in_fresh_process` (Dask workers, whose daemonic processes may not fork
   children through ``multiprocessing``): a new interpreter; the child (:func:`main`) reads a
   pickled :class:`RunTask` on stdin and writes a pickled :class:`RunOutcome` on stdout.
@@ -42,7 +43,7 @@ _live: set[subprocess.Popen[bytes] | multiprocessing.process.BaseProcess] = set(
 _LAST_WORDS_LINES = 20
 # The fork server imports these once (it runs nothing); each run is forked from it.
 _FORK_SERVER = multiprocessing.get_context("forkserver")
-_FORK_SERVER.set_forkserver_preload(["twin.run", "twin.sweep_worker"])
+_FORK_SERVER.set_forkserver_preload(["twin.fork_server_preload", "twin.sweep_worker"])
 _live_lock = threading.Lock()
 
 
