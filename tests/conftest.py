@@ -25,6 +25,12 @@ def oemtwin(*args, timeout=900, **kwargs):
                           text=True, timeout=timeout, check=False, **kwargs)
 
 
+def python(code, *args, timeout=300):
+    """``python -c CODE ARGS`` in a fresh interpreter (text output captured, not checked)."""
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          timeout=timeout, check=False)
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Tests that share a module-scoped fixture of this suite run on one xdist worker (so that it
     is built once); every other test may run on either (``--dist loadgroup``), which keeps both

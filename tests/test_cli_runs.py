@@ -1,10 +1,8 @@
 """The command line end to end: a sweep writes Table I; --realtime keeps wall-clock rates."""
 
 import json
-import subprocess
-import sys
 
-from tests.conftest import oemtwin
+from tests.conftest import oemtwin, python
 
 
 def test_sweep_writes_runs_and_table_one(tmp_path):
@@ -181,8 +179,7 @@ def test_help_and_a_bad_scenario_file_need_neither_opencv_nor_numba(tmp_path):
              "except SystemExit as exit:\n    code = exit.code\n"
              "print(code, 'cv2' in sys.modules, 'numba' in sys.modules)\n")
     for args, code in ((("run", str(broken)), "2"), (("--help",), "0")):
-        result = subprocess.run([sys.executable, "-c", probe, *args], capture_output=True,
-                                text=True, timeout=120, check=False)
+        result = python(probe, *args)
         assert result.stdout.split()[-3:] == [code, "False", "False"], result.stdout + result.stderr
     assert result.stderr == ""
 
@@ -197,8 +194,8 @@ def test_a_run_loads_scipy_stats_only_for_tables():
              "from analysis.statistics import mean_ci\n"
              "low, high = mean_ci([1.0, 2.0, 3.0])\n"
              "print(low, high, 'scipy.stats' in sys.modules)\n")
-    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                            timeout=120, check=True)
+    result = python(probe)
+    assert result.returncode == 0, result.stderr
     before, after = result.stdout.splitlines()
     low, high, loaded = after.split()
     assert before == "False" and loaded == "True"

@@ -12,6 +12,7 @@ import numpy as np
 from numba.core.dispatcher import Dispatcher
 
 from numerics.compiled import LOCK_PATH
+from tests.conftest import python
 
 PACKAGES = ("numerics", "physics", "scenarios", "twin", "hardware", "analysis")
 # Holds the compile lock until stdin closes; says "held" once it has it.
@@ -72,13 +73,13 @@ def test_a_fork_server_loads_the_cached_kernels_once_for_every_run_it_forks():
     """What twin.fork_server_preload does: the overloads in numba's cache, loaded without a
     call (a forked run then finds them in memory)."""
     call = "import numpy as np; from numerics.pairwise import pairwise_sum; pairwise_sum(np.ones(9))"
-    subprocess.run([sys.executable, "-c", call], check=True, timeout=300)  # now in the cache
+    assert python(call).returncode == 0  # now in the cache
     probe = ("from numerics.pairwise import pairwise_sum\n"
              "from numerics.compiled import load_cached_overloads\n"
              "before = len(pairwise_sum.overloads)\n"
              "loaded = load_cached_overloads()\n"
              "print(before, loaded, len(pairwise_sum.overloads))\n")
-    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                            check=True, timeout=300)
+    result = python(probe)
+    assert result.returncode == 0, result.stderr
     before, loaded, after = map(int, result.stdout.split())
     assert before == 0 and loaded >= 1 and after >= 1
