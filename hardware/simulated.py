@@ -195,7 +195,7 @@ class SimProjector(Projector):
                              f"summing to the {len(uv_px)} patterns")
         o = self._optics
         theta = theta_rad + o.projector.rotation_rad + o.camera.rotation_rad
-        radius_um = radius_px * float(o.projector.um_per_px.mean()) * o.projector.mean_scale
+        radius_um = radius_px * o.projector.um_per_px_mean * o.projector.mean_scale
         with self._lock:
             if self.image is not None:
                 self.image = None

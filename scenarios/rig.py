@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -57,6 +58,11 @@ def _undistort(undone: np.ndarray, half_x: float, half_y: float, k1: float, step
     return out
 
 
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
 @dataclass(frozen=True)
 class ProjectorGeometry:
     """DMD pixels onto the camera frame: radial distortion ``k1`` (relative stretch at the field
@@ -71,20 +77,26 @@ class ProjectorGeometry:
     shear: float = 0.0
     k1: float = 0.0
 
-    @property
+    # The derived constants below are computed once (the simulated projector reads them at
+    # every pattern show, 500 times a simulated second); the arrays are read-only.
+    @cached_property
     def um_per_px(self) -> np.ndarray:
-        return np.array([self.field_um[0] / self.resolution_px[0],
-                         self.field_um[1] / self.resolution_px[1]])
+        return _read_only(np.array([self.field_um[0] / self.resolution_px[0],
+                                    self.field_um[1] / self.resolution_px[1]]))
 
-    @property
+    @cached_property
     def centre_px(self) -> np.ndarray:
-        return (np.array(self.resolution_px, float) - 1.0) / 2.0
+        return _read_only((np.array(self.resolution_px, float) - 1.0) / 2.0)
 
-    @property
+    @cached_property
     def linear(self) -> np.ndarray:
         """The 2 x 2 map after the distortion: rotation @ (scale and shear)."""
-        return _rotation(self.rotation_rad) @ np.array([[self.scale[0], self.shear],
-                                                        [0.0, self.scale[1]]])
+        return _read_only(_rotation(self.rotation_rad) @ np.array([[self.scale[0], self.shear],
+                                                                   [0.0, self.scale[1]]]))
+
+    @cached_property
+    def um_per_px_mean(self) -> float:
+        return float(self.um_per_px.mean())
 
     def _distort(self, rel_um: np.ndarray) -> np.ndarray:
         half = np.array(self.field_um) / 2.0
@@ -105,7 +117,7 @@ class ProjectorGeometry:
                          float(self.k1), 20)
         return rel / self.um_per_px + self.centre_px
 
-    @property
+    @cached_property
     def mean_scale(self) -> float:
         """Area scale of the linear part: um on the device per nominal um."""
         return float(np.sqrt(abs(np.linalg.det(self.linear))))

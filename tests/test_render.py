@@ -157,3 +157,19 @@ def test_the_projector_inverse_gives_the_bits_of_every_fixed_point_step_on_whole
             steps = undone - (geometry._distort(steps) - steps)
         expected = steps / geometry.um_per_px + geometry.centre_px
         assert np.array_equal(geometry.camera_um_to_dmd(rel_um), expected), k1
+
+
+def test_the_projector_s_derived_constants_are_computed_once_and_cannot_be_changed():
+    """The simulated projector reads them at every pattern show: kept, so read-only."""
+    from scenarios.rig import ProjectorGeometry, _rotation
+
+    g = ProjectorGeometry((1920, 1080), (3000.0, 1700.0), rotation_rad=0.02, scale=(1.01, 0.99),
+                          shear=0.003, k1=0.004)
+    assert g.linear is g.linear and g.um_per_px is g.um_per_px
+    assert np.array_equal(g.linear, _rotation(0.02) @ np.array([[1.01, 0.003], [0.0, 0.99]]))
+    assert np.array_equal(g.um_per_px, [3000.0 / 1920, 1700.0 / 1080])
+    assert g.um_per_px_mean == float(np.mean([3000.0 / 1920, 1700.0 / 1080]))
+    assert g.mean_scale == float(np.sqrt(abs(np.linalg.det(g.linear))))
+    for constant in (g.linear, g.um_per_px, g.centre_px):
+        with pytest.raises(ValueError, match="read-only"):
+            constant[0] = 0.0
