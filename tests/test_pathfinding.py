@@ -100,6 +100,26 @@ def test_roadmap_depends_only_on_map_and_seed():
     assert not np.array_equal(first.node_xy, other.node_xy)
 
 
+def test_medial_milestones_lie_on_the_free_space_s_medial_axis():
+    """``medial_fraction`` 1: every milestone is drawn in a pixel of the medial axis; 0.5: a
+    share of them, the rest uniform."""
+    from twin.planning.ompl_space import OmplSpace
+    from twin.planning.pathfinding import medial_mask
+
+    lm = make_map(3)
+    with OmplSpace(lm.clearance_um, RES, RADIUS) as problem:
+        medial = medial_mask(lm.clearance_um, problem.threshold_um)
+    shares = []
+    for fraction in (1.0, 0.5):
+        planner = PRMStarPlanner(300, 10, medial_fraction=fraction)
+        planner.prepare(PlanningWorld(lm.clearance_um, RES, RADIUS), np.random.default_rng(5))
+        pixels = (planner.node_xy / RES).astype(int)
+        shares.append(medial[pixels[:, 1], pixels[:, 0]].mean())
+    assert shares[0] == 1.0
+    assert 0.3 < shares[1] < 0.9
+    assert medial.mean() < 0.1  # so that uniform milestones would rarely land on it
+
+
 def closest_approach_um(path: np.ndarray, centre: np.ndarray, step_um: float = 1.0) -> float:
     gaps = []
     for a, b in itertools.pairwise(path):
