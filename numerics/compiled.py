@@ -16,8 +16,8 @@ are only ever read and written by one process at a time. Warm calls never take i
 
 from __future__ import annotations
 
-import fcntl
 import os
+import sys
 import tempfile
 import threading
 from collections.abc import Callable, Iterator
@@ -28,9 +28,14 @@ from typing import Any, TypeVar
 import numba
 from numba.core.dispatcher import Dispatcher
 
+try:
+    import fcntl
+except ImportError:  # not POSIX: numba's own behaviour, unlocked
+    fcntl = None  # type: ignore[assignment]
+
 F = TypeVar("F", bound=Callable[..., Any])
 
-LOCK_PATH = Path(tempfile.gettempdir()) / f"oemtwin-numba-cache-{os.getuid()}.lock"
+LOCK_PATH = Path(tempfile.gettempdir()) / f"oemtwin-numba-cache-{getattr(os, 'getuid', int)()}.lock"
 _DISPATCHERS: list[Dispatcher] = []  # every cached_njit function, in definition order
 _process_lock = threading.RLock()  # the file lock is per process: threads nest through this
 _depth = 0
@@ -43,21 +48,43 @@ def cache_lock() -> Iterator[None]:
     global _depth, _lock_fd
     with _process_lock:
         if _depth == 0:
-            # Read-only is enough for flock, and lets the file's mode be whatever it is.
-            _lock_fd = os.open(LOCK_PATH, os.O_RDONLY | os.O_CREAT, 0o600)
-            try:
-                fcntl.flock(_lock_fd, fcntl.LOCK_EX)
-            except BaseException:
-                os.close(_lock_fd)
-                raise
+            _lock_fd = _open_lock()
+            if _lock_fd >= 0:
+                try:
+                    fcntl.flock(_lock_fd, fcntl.LOCK_EX)
+                except BaseException:
+                    os.close(_lock_fd)
+                    raise
         _depth += 1
         try:
             yield
         finally:
             _depth -= 1
-            if _depth == 0:
+            if _depth == 0 and _lock_fd >= 0:
                 os.close(_lock_fd)  # closing the descriptor releases the lock
                 _lock_fd = -1
+
+
+_warned = False
+
+
+def _open_lock() -> int:
+    """The lock file's descriptor, or -1 (said once on stderr) where there can be none: a
+    platform without flock, or a temporary directory that cannot hold the file. Compiling
+    goes on unlocked then, as numba does by itself."""
+    global _warned
+    if fcntl is None:
+        return -1
+    try:
+        # Read-only is enough for flock, and lets the file's mode be whatever it is.
+        return os.open(LOCK_PATH, os.O_RDONLY | os.O_CREAT, 0o600)
+    except OSError as error:
+        if not _warned:
+            _warned = True
+            print(f"oemtwin: cannot open the compile lock {LOCK_PATH} ({error.strerror}): "
+                  "compiling without it, so processes that compile at once may spoil numba's "
+                  "cache", file=sys.stderr)
+        return -1
 
 
 def _locked(dispatcher: Dispatcher) -> Dispatcher:

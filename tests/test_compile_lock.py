@@ -83,3 +83,20 @@ def test_a_fork_server_loads_the_cached_kernels_once_for_every_run_it_forks():
     assert result.returncode == 0, result.stderr
     before, loaded, after = map(int, result.stdout.split())
     assert before == 0 and loaded >= 1 and after >= 1
+
+
+def test_without_a_lock_file_compiling_goes_on_and_says_so_once(tmp_path):
+    (tmp_path / "lock_probe_unlocked.py").write_text(
+        "from numerics.compiled import cached_njit\n\n"
+        "@cached_njit()\n"
+        "def tripled_sum(a):\n"
+        "    return 3.0 * a.sum()\n")
+    probe = ("import pathlib, sys\nimport numpy as np\nimport numerics.compiled as compiled\n"
+             f"compiled.LOCK_PATH = pathlib.Path({str(tmp_path / 'missing' / 'x.lock')!r})\n"
+             f"sys.path.insert(0, {str(tmp_path)!r})\n"
+             "from lock_probe_unlocked import tripled_sum\n"
+             "print(tripled_sum(np.ones(3)), tripled_sum(np.ones(3, np.int64)))\n")
+    result = python(probe)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["9.0", "9.0"]
+    assert result.stderr.count("oemtwin: cannot open the compile lock") == 1
