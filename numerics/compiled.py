@@ -122,11 +122,14 @@ def load_cached_overloads() -> int:
     loaded = 0
     for dispatcher in _DISPATCHERS:
         magic = dispatcher.targetctx.codegen().magic_tuple()  # type: ignore[attr-defined]
-        with cache_lock():
-            index = dispatcher._cache._cache_file._load_index()  # type: ignore[attr-defined]
-        for key in index:
-            signature, machine = key[0], key[1]
-            if machine == magic:  # a cache shared with other CPUs lists theirs too
-                dispatcher.compile(signature)
-                loaded += 1
+        try:
+            with cache_lock():
+                index = dispatcher._cache._cache_file._load_index()  # type: ignore[attr-defined]
+            for key in index:
+                signature, machine = key[0], key[1]
+                if machine == magic:  # a cache shared with other CPUs lists theirs too
+                    dispatcher.compile(signature)
+                    loaded += 1
+        except Exception:  # noqa: BLE001, S112 -- a head start only: an entry that does not
+            continue  # load here is loaded, compiled or reported by the run that calls it
     return loaded

@@ -100,3 +100,21 @@ def test_without_a_lock_file_compiling_goes_on_and_says_so_once(tmp_path):
     assert result.returncode == 0, result.stderr
     assert result.stdout.split() == ["9.0", "9.0"]
     assert result.stderr.count("oemtwin: cannot open the compile lock") == 1
+
+
+def test_a_cache_entry_that_does_not_load_leaves_the_fork_server_s_head_start_to_the_run(tmp_path):
+    """A truncated index must not stop the fork server's preload (the run would report it)."""
+    (tmp_path / "lock_probe_broken.py").write_text(
+        "from numerics.compiled import cached_njit\n\n"
+        "@cached_njit()\n"
+        "def halved_sum(a):\n"
+        "    return 0.5 * a.sum()\n")
+    setup = f"import sys; sys.path.insert(0, {str(tmp_path)!r})\nimport numpy as np\n"
+    assert python(setup + "from lock_probe_broken import halved_sum; halved_sum(np.ones(2))"
+                  ).returncode == 0
+    (index,) = tmp_path.glob("__pycache__/lock_probe_broken.halved_sum-*.nbi")
+    index.write_bytes(index.read_bytes()[:3])
+    result = python(setup + "import lock_probe_broken\n"
+                    "from numerics.compiled import load_cached_overloads\n"
+                    "print(load_cached_overloads() >= 0)\n")
+    assert result.returncode == 0 and result.stdout.split() == ["True"], result.stderr
