@@ -54,9 +54,12 @@ class SweepReport:
     markdown: str  # the cell's Table I (no grid) or the summary (a grid)
     ran: int
     reused: int
-    failed: int
     wall_s: float
     failures: tuple[tuple[Path, str], ...] = ()  # (run directory, one-line error) of this sweep's failed runs
+
+    @property
+    def failed(self) -> int:
+        return len(self.failures)
 
 
 def seed_dir(cell_dir: Path, seed: int) -> Path:
@@ -182,8 +185,8 @@ def run_sweep(scenario: Scenario, repeats: int, out_dir: Path,
         markdown = _write_tables(scenario, cells, cell_dirs, hashes, results, out_dir)
     finally:
         lock.release()
-    return SweepReport(markdown, len(tasks), total - len(tasks), len(failures),
-                       time.perf_counter() - started, tuple(failures))
+    return SweepReport(markdown, len(tasks), total - len(tasks), time.perf_counter() - started,
+                       tuple(failures))
 
 
 def _cell_result(cell: Cell, cell_dir: Path, sha: str, repeats: int) -> CellResult:
