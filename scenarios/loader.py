@@ -112,7 +112,8 @@ def scenario_sha256(scenario: Scenario) -> str:
     """Hash of the validated scenario's canonical JSON (defaults included).
 
     Sections and keys that later versions added (``realtime``, ``faults``, the planner's
-    choice) enter it only when they differ from their defaults, so that a scenario's hash,
+    choice) enter it only when they differ from their defaults (``vision.whole_frame_every``:
+    from the value that ran as before, 1, and only with vision), so that a scenario's hash,
     and its records, stay the same across the versions that run it the same way.
     """
     data = scenario.model_dump(mode="json")
@@ -123,6 +124,8 @@ def scenario_sha256(scenario: Scenario) -> str:
             holder = holder[parent]
         if holder[key] == default:
             del holder[key]
+    if data["perception"] != "vision":  # it changes nothing without vision
+        data["vision"].pop("whole_frame_every", None)
     for fault in data.get("faults", []):
         for key, default in _ADDED_TO_FAULTS:
             if fault[key] == default:
@@ -140,6 +143,7 @@ _ADDED: tuple[tuple[tuple[str, ...], Any], ...] = (
     (("oems", "start_um"), None),
     (("targets", "positions_um"), None),
     (("vision", "redetect"), False),
+    (("vision", "whole_frame_every"), 1),
     (("areas", "parking", "order"), "nearest"),
     (("areas", "parking", "hold"), False),
     (("pathfinding", "start_near_oems"), "leave_freely"),

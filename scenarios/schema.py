@@ -348,6 +348,10 @@ class VisionConfig(_Model):
     redetect: bool = Field(
         False, description="before an OEM that the detector missed counts as unseen, search "
         "around its last pose with its template (track-guided re-detection; off: the paper's)")
+    whole_frame_every: Annotated[int, Field(ge=1)] = Field(
+        8, description="one frame in this many is analysed whole (detected, labeled, stitched "
+        "into M); the others are searched only around the tracked OEMs. The stage's moving "
+        "starts a whole frame. 1: every frame whole (the paper's)")
 
 
 class CalibrationTargetConfig(_Model):

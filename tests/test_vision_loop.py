@@ -89,8 +89,11 @@ def test_glare_around_a_lost_oem_makes_it_non_observable():
 @pytest.fixture(scope="module")
 def debris_runs(tmp_path_factory):
     """smoke with vision, seed 0, to 48 s: from 31 s to 43 s debris lies against OEM 0's rim
-    (an injected fault). For each vision.redetect: (result, events, trajectory rows); with
-    redetect also M around OEM 0 at 40 s, while it is being found again."""
+    (an injected fault). Every frame analysed whole (``vision.whole_frame_every = 1``, the
+    detector that the fault was seen against), for each vision.redetect: (result, events,
+    trajectory rows) under False and True; with redetect also M around OEM 0 at 40 s, while
+    it is being found again. Under "windowed": the default, one frame in eight whole, with
+    redetect."""
     import json
 
     from tests.conftest import scenario_file
@@ -101,11 +104,13 @@ def debris_runs(tmp_path_factory):
                          "at_s = 31.0\nduration_s = 12.0\n",
                          perception='"vision"', calibration='"truth"')
     runs, at_40_s = {}, {}
-    for redetect in (False, True):
-        scenario = with_overrides(load_scenario(path), {"vision.redetect": redetect})
+    for redetect in (False, True, "windowed"):
+        scenario = with_overrides(load_scenario(path), {
+            "vision.redetect": bool(redetect),
+            "vision.whole_frame_every": 8 if redetect == "windowed" else 1})
         out = base / str(redetect)
         parts = assemble(scenario, 0)
-        if redetect:
+        if redetect is True:
             scheduler, _rig, controller, _, _ = parts
             scheduler.run(40.0)
             state, stitcher = controller.state, controller.vision.stitcher
@@ -140,6 +145,24 @@ def test_an_oem_lost_behind_debris_is_found_again_instead_of_failed(debris_runs)
     assert len(found) > 20 and all(31 <= t < 43 for t in found)
     assert {e["oem"] for e in events if e["event"] == "redetected"} == {0}
     assert record["metrics"]["tracking_accuracy"] == 100.0
+    oem0 = rows[rows[:, 1] == 0]
+    then, last = oem0[oem0[:, 0] == 43.0][0], oem0[-1]
+    assert last[0] >= 46 and np.hypot(*(last[2:4] - then[2:4])) > 100  # debris gone, it goes on
+
+
+def test_with_windows_an_oem_behind_debris_is_found_between_whole_frames(debris_runs):
+    """The default: windows around the tracked OEMs between whole frames. A window cuts the
+    debris from OEM 0's blob, so that the detector finds it there; the whole frames in
+    between (one a second) need the re-detection. OEM 0 is not lost, and every OEM is
+    seen where it truly is in every frame."""
+    runs, _ = debris_runs
+    record, events, rows = runs["windowed"]
+    assert not [e for e in events if e["event"] == "failure" and e["t_s"] < 48]
+    found = [e["t_s"] for e in events if e["event"] == "redetected"]
+    assert found and all(31 <= t < 43 for t in found)
+    assert {e["oem"] for e in events if e["event"] == "redetected"} == {0}
+    assert record["metrics"]["tracking_accuracy"] == 100.0
+    assert record["vision"]["whole_frames"] < record["vision"]["cycles"] / 4
     oem0 = rows[rows[:, 1] == 0]
     then, last = oem0[oem0[:, 0] == 43.0][0], oem0[-1]
     assert last[0] >= 46 and np.hypot(*(last[2:4] - then[2:4])) > 100  # debris gone, it goes on

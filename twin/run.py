@@ -57,7 +57,8 @@ class VisionScore:
     """The loop's vision scored against the rig's truth, once per perception cycle.
 
     Detection: the cycle's detections against the OEMs that the camera truly
-    sees (analysis.detection). Tracking accuracy (Table I's "OEM tracking"):
+    sees (analysis.detection), in the frames analysed whole (``vision.whole_frame_every``;
+    the others are searched only around the tracked OEMs). Tracking accuracy (Table I's "OEM tracking"):
     the share of OEM-frames, over OEMs whose centre lies at least one OEM
     radius inside the frame, in which the loop's OEM of that identity was
     observed within m_s / 2 of the true position. Identities are tied once, at
@@ -72,18 +73,21 @@ class VisionScore:
         self.device_to_map = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
         self.radius_um = oem_radius_um
         self.radius_px = oem_radius_um / pixel_size_um
-        self.frames: list[dict[str, Any]] = []
+        self.frames: list[dict[str, Any]] = []  # the whole frames' scores
+        self.cycles = 0
         self.hits = 0
         self.oem_frames = 0
         self.identity: dict[int, int] | None = None  # truth id -> loop OEM
 
     def __call__(self, now_s: float, observation: Any, loop_xy: np.ndarray, loop_seen: np.ndarray
                  ) -> None:
-        view = self.rig.oems_in_view(margin_px=0.0)
-        truth = [{"x_px": float(p[0]), "y_px": float(p[1]), "theta_rad": float(t)}
-                 for p, t in zip(view["px"], view["theta_rad"])]
-        found = [d.as_dict() for d in observation.detections]
-        self.frames.append(detection_scores(found, truth, self.radius_px))
+        self.cycles += 1
+        if observation.whole_frame:
+            view = self.rig.oems_in_view(margin_px=0.0)
+            truth = [{"x_px": float(p[0]), "y_px": float(p[1]), "theta_rad": float(t)}
+                     for p, t in zip(view["px"], view["theta_rad"])]
+            found = [d.as_dict() for d in observation.detections]
+            self.frames.append(detection_scores(found, truth, self.radius_px))
         if self.identity is None:
             all_truth = np.asarray(self.rig.world.oem_xy_um) @ self.device_to_map.T
             pairs = match_detections(loop_xy, all_truth, 2 * self.radius_um)
@@ -98,7 +102,8 @@ class VisionScore:
     def summary(self) -> dict[str, Any]:
         scores = summarise(self.frames) if self.frames else {}
         return {
-            "cycles": len(self.frames),
+            "cycles": self.cycles,
+            "whole_frames": len(self.frames),
             "tracking_accuracy": round(100.0 * self.hits / self.oem_frames, 6) if self.oem_frames else None,
             "oem_frames": self.oem_frames,
             **{k: (round(v, 6) if isinstance(v, float) and np.isfinite(v) else v) for k, v in scores.items()},

@@ -132,7 +132,8 @@ class VisionPerceptionModule:
         self._last_frame_timestamp_s = frame.timestamp_s
         self._gap_since_s = now_s
         self.last_new_frame_wall_s = time.monotonic()
-        observation = vision.process(frame, snapshot.odometry_um)
+        tracked = np.array([t.xy_um for t in vision.tracker.tracks]).reshape(-1, 2)
+        observation = vision.process(frame, snapshot.odometry_um, tracked)
         matched, _new = vision.tracker.update(observation.xy_um, observation.theta_rad,
                                               observation.apt, now_s)
         n = len(snapshot.oem_xy)
@@ -146,8 +147,8 @@ class VisionPerceptionModule:
         recovered = self._redetect(observation, snapshot, seen, xy, theta, now_s)
         # an OEM found again is no obstacle either: stitched, its own body would close its way
         window = vision.stitch(observation, xy[recovered])
-        patch = vision.stitcher.clearance_patch(self.state.map.clearance_um, window,
-                                                margin_um=4 * self.state.clearance_radius_um)
+        patch = None if window is None else vision.stitcher.clearance_patch(
+            self.state.map.clearance_um, window, margin_um=4 * self.state.clearance_radius_um)
         for listener in self.listeners:
             listener(now_s, observation, xy, seen)
         share = self.state.scenario.vision.overexposed_share

@@ -40,9 +40,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.sparse.csgraph import connected_components
 
 from scenarios.oem_geometry import CogwheelGeometry
+from twin.perception.apt import RingCounter, apt_vector, ring_kernels
 from twin.perception.components import components_with_stats
 
 
@@ -68,6 +68,7 @@ class DetectorSettings:
     rings: int = 8
     search_px: int = 6  # half window of the APT search, working pixels
     t_apt_d: float = 0.01  # true OEMs score below 0.006 (bench); a cut-off structure scored 0.017
+    window_oems: float = 2.0  # detect_in_windows: a window's side, in OEM diameters
 
 
 @dataclass(frozen=True)
@@ -83,28 +84,60 @@ class Detection:
                 "theta_rad": round(self.theta_rad, 5), "score": round(self.score, 6)}
 
 
-def ring_kernels(radius_px: float, rings: int) -> np.ndarray:
-    """(rings, k, k) float32 kernels: each annulus of equal area, normalised to a mean."""
-    half = int(np.ceil(radius_px))
-    yy, xx = np.mgrid[-half:half + 1, -half:half + 1]
-    r = np.hypot(xx, yy)
-    edges = radius_px * np.sqrt(np.arange(rings + 1) / rings)
-    kernels = np.zeros((rings, 2 * half + 1, 2 * half + 1), np.float32)
-    for k in range(rings):
-        ring = (r >= edges[k]) & (r < edges[k + 1])
-        kernels[k][ring] = 1.0 / max(int(ring.sum()), 1)
-    return kernels
+@dataclass(frozen=True)
+class Envelope:
+    """A full frame's background envelope at the working scale: a pixel darker than
+    ``dark_below`` is an object's. It holds no OEMs, and while the stage stays it
+    changes only by the sensor's noise, averaged over an OEM's area."""
+
+    dark_below: np.ndarray  # uint8, working scale
+    shape_px: tuple[int, int]  # the full-resolution frame's (height, width)
 
 
-def apt_vector(mask: np.ndarray, kernels: np.ndarray) -> np.ndarray:
-    """The APT vector of a square mask centred on its middle pixel (same size as the kernels)."""
-    size = kernels.shape[1]
-    pad = max(size - min(mask.shape), 0) // 2 + 1
-    mask = cv2.copyMakeBorder(mask, pad, pad, pad, pad, cv2.BORDER_CONSTANT, 0)
-    h, w = mask.shape
-    y0, x0 = (h - size) // 2, (w - size) // 2
-    window = mask[y0:y0 + size, x0:x0 + size].astype(np.float32)
-    return (kernels * window[None]).sum(axis=(1, 2))
+_Found = tuple[float, float, float, float, tuple[float, ...]]  # mse, x, y, theta, apt (working px)
+# working pixels added around a window for the bilateral filter's and the opening's reach
+_WINDOW_PAD_PX = 4
+
+
+def _clusters(near: np.ndarray) -> list[list[int]]:
+    """The connected groups of a symmetric boolean adjacency matrix, each in increasing
+    order, the groups in the order of their smallest members (scipy's
+    ``connected_components`` numbers them so; this avoids its validation, which took
+    longer than the search on a detector's few dozen blobs)."""
+    group_of = np.full(len(near), -1)
+    groups: list[list[int]] = []
+    for first in range(len(near)):
+        if group_of[first] >= 0:
+            continue
+        group_of[first] = len(groups)
+        members, frontier = [first], [first]
+        while frontier:
+            for k in map(int, np.flatnonzero(near[frontier.pop()] & (group_of < 0))):
+                group_of[k] = len(groups)
+                members.append(k)
+                frontier.append(k)
+        groups.append(sorted(members))
+    return groups
+
+
+def _merge_boxes(boxes: list[tuple[int, int, int, int]]) -> list[tuple[int, int, int, int]]:
+    """Overlapping boxes (x0, y0, x1, y1) merged into their bounding boxes until none overlap."""
+    merged = sorted(boxes)
+    changed = True
+    while changed:
+        changed = False
+        out: list[tuple[int, int, int, int]] = []
+        for box in merged:
+            for k, other in enumerate(out):
+                if box[0] < other[2] and other[0] < box[2] and box[1] < other[3] and other[1] < box[3]:
+                    out[k] = (min(box[0], other[0]), min(box[1], other[1]),
+                              max(box[2], other[2]), max(box[3], other[3]))
+                    changed = True
+                    break
+            else:
+                out.append(box)
+        merged = sorted(out)
+    return merged
 
 
 class OemDetector:
@@ -122,6 +155,7 @@ class OemDetector:
         self.apt_radius_px = self.template.shape[0] / 2.0
         self.kernels = ring_kernels(self.apt_radius_px, s.rings)
         self.template_apt = apt_vector(self.template, self.kernels)
+        self.ring_counter = RingCounter(self.kernels, self.template_apt)
         self.block_px = int(self.diameter_px * 1.5) | 1
         # Orientation: the annulus between the chamber and the teeth's roots.
         self.ring_inner_px = geometry.chamber_diameter_um / 2 * px_per_um
@@ -130,14 +164,12 @@ class OemDetector:
     # ---------------------------------------------------------------- stages
     def binarise(self, image: np.ndarray) -> np.ndarray:
         """The thresholded, opened image T_t at the working scale (uint8 0/1)."""
+        return self.binarise_with_envelope(image)[0]
+
+    def binarise_with_envelope(self, image: np.ndarray) -> tuple[np.ndarray, Envelope]:
+        """:meth:`binarise`, and the frame's background envelope (for :meth:`detect_in_windows`)."""
         s = self.settings
-        if image.ndim != 2:
-            raise ValueError(f"a frame must be a single-channel image, got shape {image.shape}")
-        small = cv2.resize(image, None, fx=s.scale, fy=s.scale, interpolation=cv2.INTER_AREA)
-        if small.dtype != np.uint8:
-            small = cv2.convertScaleAbs(small, alpha=255.0 / (2**self.bit_depth - 1))
-        smooth = cv2.bilateralFilter(small, s.bilateral_diameter_px, s.bilateral_sigma_level,
-                                     s.bilateral_diameter_px)
+        smooth = self._smooth(image)
         # Glare (scratches) would raise the local mean around it and merge its
         # surroundings into blobs: clip brightness just above the background first.
         # The background is the bright mode: the 90th percentile of the unsaturated pixels
@@ -156,9 +188,24 @@ class OemDetector:
                                    (self.block_px, self.block_px))
         # dark: below the background's envelope by a share (the translucent body absorbs about
         # a fifth of the light; noise and the envelope's bias stay within a few per cent)
-        dark = cv2.compare(smooth, cv2.multiply(local_mean, 1.0 - s.threshold_share), cv2.CMP_LT)
+        envelope = Envelope(cv2.multiply(local_mean, 1.0 - s.threshold_share), image.shape[:2])
+        return self._threshold(smooth, envelope.dark_below), envelope
+
+    def _smooth(self, image: np.ndarray) -> np.ndarray:
+        """The frame at the working scale, 8 bits, bilateral-filtered."""
+        s = self.settings
+        if image.ndim != 2:
+            raise ValueError(f"a frame must be a single-channel image, got shape {image.shape}")
+        small = cv2.resize(image, None, fx=s.scale, fy=s.scale, interpolation=cv2.INTER_AREA)
+        if small.dtype != np.uint8:
+            small = cv2.convertScaleAbs(small, alpha=255.0 / (2**self.bit_depth - 1))
+        return cv2.bilateralFilter(small, s.bilateral_diameter_px, s.bilateral_sigma_level,
+                                   s.bilateral_diameter_px)
+
+    def _threshold(self, smooth: np.ndarray, dark_below: np.ndarray) -> np.ndarray:
+        dark = cv2.compare(smooth, dark_below, cv2.CMP_LT)
         binary = (dark > 0).astype(np.uint8)
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (s.opening_px, s.opening_px))
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (self.settings.opening_px,) * 2)
         return cv2.morphologyEx(binary, cv2.MORPH_OPEN, kernel)
 
     def _candidates(self, stats: np.ndarray, centroids: np.ndarray
@@ -185,10 +232,9 @@ class OemDetector:
             return candidates
         xy = centroids[keep]
         near = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2) < s.cluster_reach * m_s
-        n_clusters, cluster_of = connected_components(near, directed=False)
         seen_boxes: set[tuple[int, int, int, int]] = set()
-        for c in range(n_clusters):
-            members = [keep[k] for k in np.flatnonzero(cluster_of == c)]
+        for cluster in _clusters(near):
+            members = [keep[k] for k in cluster]
             if len(members) > s.max_cluster_blobs:  # keep the largest: combinations explode
                 members = sorted(members, key=lambda k: -area[k])[: s.max_cluster_blobs]
             for size in range(1, len(members) + 1):
@@ -249,18 +295,11 @@ class OemDetector:
 
     def _apt_errors(self, crop: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
         """MSE between the template's APT vector and the crop's at each position of ``window``."""
+        wx0, wy0, wx1, wy1 = window
+        if (wx1 - wx0) * (wy1 - wy0) <= 400:  # a small window: count each ring's pixels
+            return self.ring_counter.errors(crop, window)
         half_k = self.kernels.shape[1] // 2
         padded = cv2.copyMakeBorder(crop, half_k, half_k, half_k, half_k, cv2.BORDER_CONSTANT, 0)
-        wx0, wy0, wx1, wy1 = window
-        positions = (wx1 - wx0) * (wy1 - wy0)
-        if positions <= 400:
-            # A small window: every patch against every ring at once (one matrix product).
-            size = self.kernels.shape[1]
-            patches = np.lib.stride_tricks.sliding_window_view(padded, (size, size))
-            patches = patches[wy0:wy1, wx0:wx1].reshape(positions, size * size)
-            rings = patches @ self.kernels.reshape(len(self.kernels), -1).T
-            errors = ((rings - self.template_apt) ** 2).mean(axis=1)
-            return errors.reshape(wy1 - wy0, wx1 - wx0).astype(np.float32)
         errors = np.zeros(crop.shape, np.float32)
         for k, kernel in enumerate(self.kernels):
             ring_mean = cv2.filter2D(padded, cv2.CV_32F, kernel, borderType=cv2.BORDER_CONSTANT)
@@ -314,16 +353,78 @@ class OemDetector:
     # ---------------------------------------------------------------- all
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Every OEM found in ``image`` (full-resolution pixel coordinates), best first."""
-        binary = self.binarise(image)
+        return self.detect_with_envelope(image)[0]
+
+    def detect_with_envelope(self, image: np.ndarray) -> tuple[list[Detection], Envelope]:
+        """:meth:`detect`, and the frame's background envelope (for :meth:`detect_in_windows`)."""
+        binary, envelope = self.binarise_with_envelope(image)
+        return self._select(self._found_in(binary, (0, 0), None)), envelope
+
+    def detect_in_windows(self, image: np.ndarray, centres_px: np.ndarray, envelope: Envelope
+                          ) -> list[Detection]:
+        """The OEMs found within about one OEM radius of predicted centres, best first.
+
+        ``centres_px``: (k, 2) full-resolution pixels, e.g. the tracked OEMs' last
+        positions. Each is searched in a window of ``window_oems`` diameters (overlapping
+        windows are searched as one), against the background ``envelope`` of an earlier
+        full frame taken from the same stage position (the envelope holds no OEMs: its
+        closing removes them). An OEM in a window is found as :meth:`detect` would find
+        it in the whole frame, as long as its blob lies within the window; a detection
+        whose centre lies closer than ``m_s / 2`` to a window's inner edge is dropped
+        (its blob may be cut there).
+        """
+        s = self.settings
+        if image.ndim != 2:
+            raise ValueError(f"a frame must be a single-channel image, got shape {image.shape}")
+        if image.shape[:2] != envelope.shape_px:
+            raise ValueError(f"the envelope is of a {envelope.shape_px} frame, the frame is "
+                             f"{image.shape[:2]}")
+        step = int(round(1 / s.scale))  # full pixels per working pixel, 2 at half scale
+        if abs(step * s.scale - 1) > 1e-9:
+            raise ValueError(f"windowed detection needs a scale of 1 / n, got {s.scale}")
+        height, width = envelope.dark_below.shape
+        half = s.window_oems * self.diameter_px / 2 + _WINDOW_PAD_PX
+        boxes = []
+        for u, v in np.asarray(centres_px, float).reshape(-1, 2):
+            cx, cy = (u + 0.5) * s.scale - 0.5, (v + 0.5) * s.scale - 0.5
+            box = (max(int(np.floor(cx - half)), 0), max(int(np.floor(cy - half)), 0),
+                   min(int(np.ceil(cx + half)) + 1, width), min(int(np.ceil(cy + half)) + 1, height))
+            if box[2] - box[0] > 2 * _WINDOW_PAD_PX and box[3] - box[1] > 2 * _WINDOW_PAD_PX:
+                boxes.append(box)
+        inset = self.diameter_px / 2 + _WINDOW_PAD_PX
+        found: list[_Found] = []
+        for x0, y0, x1, y1 in _merge_boxes(boxes):
+            smooth = self._smooth(image[y0 * step:y1 * step, x0 * step:x1 * step])
+            binary = self._threshold(smooth, envelope.dark_below[y0:y1, x0:x1])
+            # centres allowed: away from the window's edges inside the frame
+            valid = (x0 + inset if x0 > 0 else -np.inf, y0 + inset if y0 > 0 else -np.inf,
+                     x1 - 1 - inset if x1 < width else np.inf,
+                     y1 - 1 - inset if y1 < height else np.inf)
+            found.extend(self._found_in(binary, (x0, y0), valid))
+        return self._select(found)
+
+    def _found_in(self, binary: np.ndarray, offset: tuple[int, int],
+                  valid: tuple[float, float, float, float] | None) -> list[_Found]:
+        """Every APT match in a binary image whose origin lies at ``offset`` (working pixels):
+        (mse, x, y, theta, apt) in working pixels of the whole frame; with ``valid``
+        (x0, y0, x1, y1), only centres within it."""
         _count, labels, stats, centroids = components_with_stats(binary)
-        found: list[tuple[float, float, float, float, tuple[float, ...]]] = []
+        found: list[_Found] = []
         for combo, box, merged in self._candidates(stats, centroids):
             for x, y, mse, crop, origin in self._match(labels, combo, box, merged):
                 x, y = self._refine_centre(crop, origin, x, y)
+                if valid is not None and not (valid[0] <= x + offset[0] <= valid[2]
+                                              and valid[1] <= y + offset[1] <= valid[3]):
+                    continue
                 apt = self._apt_at(crop, origin, x, y)
-                found.append((mse, x, y, self._orientation(crop, origin, x, y), apt))
-        found.sort(key=lambda row: row[:4])
-        kept: list[tuple[float, float, float, float, tuple[float, ...]]] = []
+                found.append((mse, x + offset[0], y + offset[1], self._orientation(crop, origin, x, y),
+                              apt))
+        return found
+
+    def _select(self, found: list[_Found]) -> list[Detection]:
+        """Best first; a weaker match within m_s / 2 of a better one is dropped; full pixels."""
+        found = sorted(found, key=lambda row: row[:4])
+        kept: list[_Found] = []
         for mse, x, y, theta, apt in found:
             if all(np.hypot(x - k[1], y - k[2]) >= self.diameter_px / 2 for k in kept):
                 kept.append((mse, x, y, theta, apt))

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from scenarios.oem_geometry import CogwheelGeometry
-from twin.perception.detection import Detection, OemDetector
+from twin.perception.detection import Detection, Envelope, OemDetector
 from twin.perception.labeling import LabelingSettings, label_obstacles
 
 
@@ -32,11 +32,22 @@ class FrameAnalysis:
         self.pixel_size_um = pixel_size_um
         self.bit_depth = bit_depth
         self.labeling = labeling
+        self._envelope: Envelope | None = None  # of the last whole frame
 
-    def analyse(self, image: np.ndarray) -> tuple[list[Detection], np.ndarray]:
-        """(the OEMs found, best first; the labeled frame at ``labeling.scale``, uint8 0/1)."""
-        return (self.detector.detect(image),
-                label_obstacles(image, self.bit_depth, self.pixel_size_um, self.labeling))
+    def analyse(self, image: np.ndarray, windows_px: np.ndarray | None = None
+                ) -> tuple[list[Detection], np.ndarray | None]:
+        """(the OEMs found, best first; the labeled frame at ``labeling.scale``, uint8 0/1).
+
+        With ``windows_px`` ((k, 2) full-resolution pixels: predicted OEM centres) only
+        windows around them are searched, against the background envelope of the last
+        whole frame analysed (the caller makes sure that the stage has not moved since),
+        and the frame is not labeled (None). Without, or before any whole frame, the
+        whole frame is detected and labeled.
+        """
+        if windows_px is not None and self._envelope is not None:
+            return self.detector.detect_in_windows(image, windows_px, self._envelope), None
+        detections, self._envelope = self.detector.detect_with_envelope(image)
+        return detections, label_obstacles(image, self.bit_depth, self.pixel_size_um, self.labeling)
 
     def close(self) -> None:
         return None
@@ -55,10 +66,10 @@ def _serve(connection: Connection, memory_name: str, shape: tuple[int, int], dty
                 request = connection.recv()
             except EOFError:  # the parent has gone
                 return
-            if request != "frame":
+            if not (isinstance(request, tuple) and request[0] == "frame"):
                 return
             try:
-                connection.send(("done", analysis.analyse(image)))
+                connection.send(("done", analysis.analyse(image, request[1])))
             except Exception:  # noqa: BLE001 - reported to the parent, which faults the run
                 connection.send(("error", traceback.format_exc(limit=3)))
     finally:
@@ -101,12 +112,14 @@ class ProcessFrameAnalysis:
             raise RuntimeError(f"the perception process failed: {value}")
         return value
 
-    def analyse(self, image: np.ndarray) -> tuple[list[Detection], np.ndarray]:
+    def analyse(self, image: np.ndarray, windows_px: np.ndarray | None = None
+                ) -> tuple[list[Detection], np.ndarray | None]:
+        """:meth:`FrameAnalysis.analyse` in the child process."""
         if image.shape != self._image.shape or image.dtype != self._image.dtype:
             raise ValueError(f"frames of {self._image.shape} {self._image.dtype} expected, got "
                              f"{image.shape} {image.dtype}")
         self._image[...] = image
-        self._connection.send("frame")
+        self._connection.send(("frame", windows_px))
         return self._expect("done")
 
     def close(self) -> None:

@@ -32,7 +32,12 @@ class Observation:
     xy_um: np.ndarray  # (k, 2) detected centres on the map
     theta_rad: np.ndarray  # (k,) on the map
     apt: np.ndarray  # (k, rings)
-    labeled: np.ndarray  # uint8 0/1 obstacles of the frame at the map's scale
+    labeled: np.ndarray | None  # uint8 0/1 obstacles at the map's scale; None: not labeled
+
+    @property
+    def whole_frame(self) -> bool:
+        """Was the whole frame analysed (detected and labeled), not only windows around OEMs?"""
+        return self.labeled is not None
 
 
 class VisionPerception:
@@ -53,15 +58,37 @@ class VisionPerception:
         self.tracker = Tracker(match_radius_um=radius, reid_radius_um=v.reid_radius_um,
                                t_apt_r=v.t_apt_r)
         self.clear_radius_um = radius + v.oem_clear_margin_um
+        self.whole_frame_every = v.whole_frame_every
+        # the stage may stay within this of the last whole frame's odometry (one working pixel)
+        self._stage_tolerance_um = calibration.pixel_size_um / self.detector.settings.scale
+        self._whole_odometry_um: np.ndarray | None = None  # of the last whole frame
+        self._since_whole = 0  # frames analysed in windows since then
 
     def observe(self, odometry_um: np.ndarray) -> Observation:
-        """Grab a frame now and process it (:meth:`process`)."""
+        """Grab a frame now and analyse it whole (:meth:`process`)."""
         return self.process(self.camera.snap(), odometry_um)
 
-    def process(self, frame: Frame, odometry_um: np.ndarray) -> Observation:
-        """Detect, place on the map and label one frame taken at stage odometry ``odometry_um``."""
+    def process(self, frame: Frame, odometry_um: np.ndarray, tracked_um: np.ndarray | None = None
+                ) -> Observation:
+        """Detect, place on the map and label one frame taken at stage odometry ``odometry_um``.
+
+        With ``tracked_um`` ((k, 2) map um: the tracked OEMs' last positions) the frame is
+        searched only in windows around them (not labeled), unless the stage has moved
+        since the last whole frame or ``vision.whole_frame_every`` frames have passed.
+        """
         axis = self.calibration.axis_um(odometry_um)
-        detections, labeled = self.analysis.analyse(frame.image)
+        odometry_um = np.asarray(odometry_um, float)
+        windows_px = None
+        if (tracked_um is not None and len(tracked_um) and self._whole_odometry_um is not None
+                and self._since_whole + 1 < self.whole_frame_every
+                and np.all(np.abs(odometry_um - self._whole_odometry_um) <= self._stage_tolerance_um)):
+            windows_px = self.calibration.map_to_pixels(np.asarray(tracked_um, float).reshape(-1, 2),
+                                                        axis)
+        detections, labeled = self.analysis.analyse(frame.image, windows_px)
+        if labeled is None:
+            self._since_whole += 1
+        else:
+            self._whole_odometry_um, self._since_whole = odometry_um.copy(), 0
         uv = np.array([[d.x_px, d.y_px] for d in detections]).reshape(-1, 2)
         xy = self.calibration.pixels_to_map_um(uv, axis)
         theta = np.array([d.theta_rad for d in detections])  # the map's axes are the camera's
@@ -80,9 +107,12 @@ class VisionPerception:
         self.analysis.close()
 
     def stitch(self, observation: Observation, also_oems_um: np.ndarray | None = None
-               ) -> tuple[int, int, int, int]:
+               ) -> tuple[int, int, int, int] | None:
         """Write the observation's labeled frame into M; its OEMs, and the OEMs at
-        ``also_oems_um`` ((k, 2) map um: found in the frame by other means), are not obstacles."""
+        ``also_oems_um`` ((k, 2) map um: found in the frame by other means), are not obstacles.
+        Returns the map window written (r0, c0, r1, c1), None for a frame not labeled."""
+        if observation.labeled is None:
+            return None
         oems = observation.xy_um if also_oems_um is None else \
             np.vstack([observation.xy_um, np.asarray(also_oems_um, float).reshape(-1, 2)])
         return self.stitcher.integrate(observation.labeled, observation.axis_um, oems,
