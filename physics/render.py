@@ -162,7 +162,14 @@ class BrightfieldRenderer:
                   bite: np.ndarray) -> None:
         if not self.camera.near_sensor(xy_um[None, :], axis_um)[0]:
             return  # far outside: the distortion model would fold it into the frame
-        outer = self._to_pixels(self._body_um, xy_um, theta_rad, axis_um)
+        outlines = [self._body_um, self._chamber_um, self._aperture_um]
+        if bite[1] > 0:  # a damaged OEM: a piece of its rim broken off
+            angle = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+            centre = self.oem.outer_diameter_um / 2 * np.array([np.cos(bite[0]), np.sin(bite[0])])
+            outlines.append(centre + bite[1] * np.stack([np.cos(angle), np.sin(angle)], axis=1))
+        # every outline through the optics at once (row by row the same arithmetic)
+        ends = np.cumsum([len(o) for o in outlines])[:-1]
+        outer, *holes = np.split(self._to_pixels(np.vstack(outlines), xy_um, theta_rad, axis_um), ends)
         x0, y0 = np.floor(outer.min(axis=0)).astype(int) - 4
         x1, y1 = np.ceil(outer.max(axis=0)).astype(int) + 5
         h, w = frame.shape
@@ -176,13 +183,8 @@ class BrightfieldRenderer:
             cv2.fillPoly(mask, [fixed], value, cv2.LINE_8, _SUBPIXEL_BITS)
 
         poly(outer, 255)
-        poly(self._to_pixels(self._chamber_um, xy_um, theta_rad, axis_um), 0)
-        poly(self._to_pixels(self._aperture_um, xy_um, theta_rad, axis_um), 0)
-        if bite[1] > 0:  # a damaged OEM: a piece of its rim broken off
-            angle = np.linspace(0, 2 * np.pi, 24, endpoint=False)
-            centre = self.oem.outer_diameter_um / 2 * np.array([np.cos(bite[0]), np.sin(bite[0])])
-            piece = centre + bite[1] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
-            poly(self._to_pixels(piece, xy_um, theta_rad, axis_um), 0)
+        for hole in holes:  # the chamber, the aperture, a broken-off piece
+            poly(hole, 0)
         rim = mask - cv2.erode(mask, np.ones((3, 3), np.uint8), iterations=2)
         bx0, by0, bx1, by1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
         view = frame[by0:by1, bx0:bx1]
@@ -192,12 +194,10 @@ class BrightfieldRenderer:
         view[r] = self.levels.oem_rim
         dirty.append((bx0, by0, bx1, by1))
 
-    def _draw_free(self, frame: np.ndarray, xy_um: np.ndarray, theta_rad: float, radius_um: float,
-                   is_cell: bool, axis_um: np.ndarray, dirty: list[tuple[int, int, int, int]]) -> None:
+    def _draw_free(self, frame: np.ndarray, centre: np.ndarray, theta_rad: float, radius_um: float,
+                   is_cell: bool, dirty: list[tuple[int, int, int, int]]) -> None:
+        """A cell or a piece of debris centred at ``centre`` (distorted pixels)."""
         radius_px = radius_um / self.camera.pixel_size_um
-        if not self.camera.near_sensor(xy_um[None, :], axis_um)[0]:
-            return  # far outside: the distortion model would fold it into the frame
-        centre = self.camera.device_to_pixel(xy_um[None, :], axis_um)[0]
         h, w = frame.shape
         if not (-radius_px <= centre[0] <= w + radius_px and -radius_px <= centre[1] <= h + radius_px):
             return
@@ -223,9 +223,13 @@ class BrightfieldRenderer:
         damage = scene.oem_damage if scene.oem_damage is not None else np.zeros((len(scene.oem_xy_um), 2))
         for xy, theta, bite in zip(scene.oem_xy_um, scene.oem_theta_rad, damage):
             self._draw_oem(frame, xy, float(theta), axis_um, dirty, bite)
-        for xy, theta, radius, cell in zip(scene.free_xy_um, scene.free_theta_rad,
-                                           scene.free_radius_um, scene.free_is_cell):
-            self._draw_free(frame, xy, float(theta), float(radius), bool(cell), axis_um, dirty)
+        free_xy = np.asarray(scene.free_xy_um, float).reshape(-1, 2)
+        # far outside the field the distortion model would fold an object into the frame
+        near = self.camera.near_sensor(free_xy, axis_um)
+        centres = self.camera.device_to_pixel(free_xy[near], axis_um)
+        for centre, theta, radius, cell in zip(centres, scene.free_theta_rad[near],
+                                               scene.free_radius_um[near], scene.free_is_cell[near]):
+            self._draw_free(frame, centre, float(theta), float(radius), bool(cell), dirty)
         if self.psf_sigma_px > 0:
             pad = int(np.ceil(3 * self.psf_sigma_px))
             h, w = frame.shape

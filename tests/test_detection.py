@@ -188,3 +188,44 @@ def test_search_near_finds_an_oem_whose_blob_merged_with_an_edge_band():
     empty = (x - 6 * radius_px, y) if x > 8 * radius_px else (x + 6 * radius_px, y)
     assert all(np.hypot(t["x_px"] - empty[0], t["y_px"] - empty[1]) > 4 * radius_px for t in truth)
     assert detector.search_near(image, *empty, 2 * radius_px) is None
+
+
+def test_windows_around_the_oems_find_them_as_the_whole_frame_does():
+    """detect_in_windows against an earlier frame's envelope (the same stage position) finds
+    the OEMs that the whole-frame detector finds in this frame, at the same poses; a window
+    where there is no OEM finds nothing, and an OEM whose centre lies near a window's inner
+    edge (its blob may be cut) is not reported."""
+    clock = [0.0]
+    rig = SimulatedRig(load_scenario("paper-on-device"), 104, clock_s=lambda: clock[0])
+    detector = detector_for(rig)
+    _first, envelope = detector.detect_with_envelope(rig.camera.snap().image)
+    clock[0] = 0.125  # the next frame: other noise, the OEMs where they were
+    image = rig.camera.snap().image
+    whole = detector.detect(image)
+    assert len(whole) >= 4
+    centres = np.array([[d.x_px + 9.0, d.y_px - 7.0] for d in whole])  # predictions a little off
+    windowed = detector.detect_in_windows(image, centres, envelope)
+    assert len(windowed) == len(whole)
+    for d in whole:
+        match = min(windowed, key=lambda w: np.hypot(w.x_px - d.x_px, w.y_px - d.y_px))
+        assert np.hypot(match.x_px - d.x_px, match.y_px - d.y_px) <= 0.5
+        assert abs(np.angle(np.exp(1j * (match.theta_rad - d.theta_rad)))) <= np.radians(2)
+    one = detector.detect_in_windows(image, centres[:1], envelope)  # its window only
+    assert min(np.hypot(w.x_px - whole[0].x_px, w.y_px - whole[0].y_px) for w in one) <= 0.5
+    # no OEM within a window: nothing; one at a window's edge (a diameter off): dropped
+    far = np.array([[t["x_px"], t["y_px"]] for t in rig.frame_truth()["oems"]])
+    empty = next((u, v) for u in range(200, 1900, 100) for v in range(200, 1900, 100)
+                 if np.min(np.hypot(*(far - (u, v)).T)) > 8 * gate_px(rig))
+    assert detector.detect_in_windows(image, np.array([empty]), envelope) == []
+    edge = centres[:1] + [[2 * gate_px(rig) * 0.9, 0.0]]
+    assert all(np.hypot(w.x_px - whole[0].x_px, w.y_px - whole[0].y_px) > 1.0
+               for w in detector.detect_in_windows(image, edge, envelope))
+
+
+def test_windowed_detection_refuses_an_envelope_of_another_frame_size():
+    rig = SimulatedRig(load_scenario("paper-on-device"), 0, clock_s=lambda: 0.0)
+    detector = detector_for(rig)
+    image = rig.camera.snap().image
+    _found, envelope = detector.detect_with_envelope(image[:1024, :1024])
+    with pytest.raises(ValueError, match="envelope"):
+        detector.detect_in_windows(image, np.array([[500.0, 500.0]]), envelope)

@@ -31,3 +31,68 @@ def test_the_child_process_finds_the_same_oems_and_labels_the_same_frame():
     finally:
         child.close()
     child.close()  # idempotent
+
+
+def test_the_child_process_searches_windows_as_the_calling_thread_does():
+    scenario = load_scenario("paper-on-device")
+    rig = SimulatedRig(scenario, 0, clock_s=lambda: 0.0)
+    image = rig.camera.snap().image
+    arguments = (CogwheelGeometry.from_config(scenario.oems), central(scenario.optics.pixel_size_um),
+                 rig.camera.get_bit_depth(), LabelingSettings())
+    inline = FrameAnalysis(*arguments)
+    whole, _labeled = inline.analyse(image)
+    windows = np.array([[d.x_px, d.y_px] for d in whole])
+    child = ProcessFrameAnalysis(*arguments, shape=image.shape)
+    try:
+        # before a whole frame there is no envelope: the whole frame, labeled
+        assert child.analyse(image, windows)[1] is not None
+        found, labeled = child.analyse(image, windows)
+        assert labeled is None and found == inline.analyse(image, windows)[0]
+        assert len(found) == len(whole) > 0
+    finally:
+        child.close()
+
+
+def test_frames_between_whole_ones_are_searched_around_the_tracked_oems():
+    """VisionPerception analyses one frame in vision.whole_frame_every whole, the others in
+    windows around the tracked OEMs (not labeled); a stage move starts a whole frame; with
+    whole_frame_every = 1 every frame is whole."""
+    from twin.calibration import LoopCalibration
+    from twin.grid import with_overrides
+    from twin.perception.pipeline import VisionPerception
+
+    def whole_frames(every: int, moves: dict[int, float]) -> tuple[list[bool], list[int]]:
+        """(whole or not, per frame; tracked OEMs found, per windowed frame)"""
+        scenario = with_overrides(load_scenario("paper-on-device"),
+                                  {"perception": "vision", "vision.whole_frame_every": every})
+        clock = [0.0]
+        rig = SimulatedRig(scenario, 0, clock_s=lambda: clock[0])
+        vision = VisionPerception(scenario, LoopCalibration.nominal(scenario), rig.camera,
+                                  (0.0, 0.0, 3300.0, 2300.0))
+        odometry = np.array(rig.stage.get_position_um(), float)
+        tracked = None
+        kinds, counts = [], []
+        for k in range(12):
+            clock[0] = k / 8
+            odometry = odometry + [moves.get(k, 0.0), 0.0]
+            observation = vision.process(rig.camera.snap(), odometry, tracked)
+            if tracked is None:
+                tracked = observation.xy_um
+            kinds.append(observation.whole_frame)
+            if not observation.whole_frame:  # each tracked OEM found near where it was
+                near = np.linalg.norm(observation.xy_um[:, None] - tracked[None], axis=2) < 20.0
+                counts.append(int(near.any(axis=0).sum()))
+            assert (observation.labeled is None) != observation.whole_frame
+        tracked_oems.extend(tracked)
+        return kinds, counts
+
+    tracked_oems: list[np.ndarray] = []
+    kinds, counts = whole_frames(8, {})
+    assert kinds == [True] + [False] * 7 + [True] + [False] * 3
+    assert counts == [len(tracked_oems)] * 10 and len(tracked_oems) >= 4
+    # the stage moved by 5 um (more than a working pixel) before frame 3: whole; a tenth of
+    # a micrometre (encoder noise) before frame 5: windows still
+    kinds, _ = whole_frames(8, {3: 5.0, 5: 0.1})
+    assert kinds == [True, False, False, True] + [False] * 7 + [True]
+    kinds, _ = whole_frames(1, {})
+    assert all(kinds)

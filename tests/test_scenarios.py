@@ -92,3 +92,18 @@ def test_cli_missing_file_exits_2(tmp_path):
 def test_cli_bad_option_exits_2():
     result = run_cli("sweep", "smoke", "--repeats", "0", "--out", "x")
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_whole_frame_every_enters_the_hash_only_where_it_changes_the_run():
+    """Without vision the setting changes nothing, and 1 is how every version before it ran:
+    neither changes a scenario's hash (nor its records'); another value with vision does."""
+    from scenarios import scenario_sha256
+    from twin.grid import with_overrides
+
+    truth = load_scenario("paper-on-device")
+    assert scenario_sha256(with_overrides(truth, {"vision.whole_frame_every": 3})) == \
+        scenario_sha256(truth)
+    vision = with_overrides(truth, {"perception": "vision"})
+    every = {n: scenario_sha256(with_overrides(vision, {"vision.whole_frame_every": n}))
+             for n in (1, 8)}
+    assert every[8] == scenario_sha256(vision) != every[1]

@@ -43,60 +43,73 @@ def apt_vector(mask: np.ndarray, kernels: np.ndarray) -> np.ndarray:
 
 
 class RingCounter:
-    """The annuli of :func:`ring_kernels` as a table: squared pixel distance -> annulus."""
+    """The annuli of :func:`ring_kernels` as runs of pixels: in each row of the template's
+    square an annulus covers one run of columns (it holds the centre's column) or two,
+    so that its pixel count at a position is a few differences of the mask rows' running
+    sums."""
 
     def __init__(self, kernels: np.ndarray, template_apt: np.ndarray) -> None:
         rings, size, _ = kernels.shape
         half = size // 2
-        yy, xx = np.mgrid[-half:half + 1, -half:half + 1]
-        squared = (xx**2 + yy**2).ravel()
-        ring_of = np.full(int(squared.max()) + 1, -1, np.int64)
+        runs = []  # (row offset, first column offset, last column offset, annulus)
         for k in range(rings):
-            ring_of[squared[kernels[k].ravel() > 0]] = k
+            for dy in range(-half, half + 1):
+                columns = np.flatnonzero(kernels[k, dy + half] > 0) - half
+                if not len(columns):
+                    continue
+                # the annulus's columns in a row: -b..-a and a..b (one run when a is 0)
+                splits = np.flatnonzero(np.diff(columns) > 1)
+                for run in np.split(columns, splits + 1):
+                    runs.append((dy, int(run[0]), int(run[-1]), k))
         self.half_px = half
-        self.ring_of_squared = ring_of
-        self.ring_pixels = np.array([(kernels[k] > 0).sum() for k in range(rings)], np.float64)
+        self.runs = np.array(runs, np.int64).reshape(-1, 4)
+        # an annulus without pixels (a small radius) has the kernels' mean: 0
+        self.ring_pixels = np.array([max(int((kernels[k] > 0).sum()), 1) for k in range(rings)],
+                                    np.float64)
         self.template_apt = np.asarray(template_apt, np.float64)
 
     def errors(self, mask: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
         """The APT MSE against the template at each position of ``window`` (x0, y0, x1, y1)
         of a binary ``mask`` (outside it: 0), float32 (y1 - y0, x1 - x0)."""
         x0, y0, x1, y1 = window
-        return _window_errors(np.ascontiguousarray(mask != 0), x0, y0, x1, y1, self.half_px,
-                              self.ring_of_squared, self.ring_pixels, self.template_apt)
+        if not (0 <= x0 <= x1 <= mask.shape[1] and 0 <= y0 <= y1 <= mask.shape[0]):
+            raise ValueError(f"window {window} does not lie within the mask {mask.shape}")
+        return _window_errors(np.ascontiguousarray(mask != 0), x0, y0, x1, y1, self.runs,
+                              self.ring_pixels, self.template_apt)
 
 
 @cached_njit(nogil=True)
-def _window_errors(mask: np.ndarray, x0: int, y0: int, x1: int, y1: int, half: int,
-                   ring_of: np.ndarray, ring_pixels: np.ndarray, template: np.ndarray
-                   ) -> np.ndarray:
+def _window_errors(mask: np.ndarray, x0: int, y0: int, x1: int, y1: int, runs: np.ndarray,
+                   ring_pixels: np.ndarray, template: np.ndarray) -> np.ndarray:
     h, w = mask.shape
-    # the mask's pixels within reach of the window, once
-    qx0, qy0 = max(x0 - half, 0), max(y0 - half, 0)
-    qx1, qy1 = min(x1 + half, w), min(y1 + half, h)
-    ones_x = np.empty((qy1 - qy0) * (qx1 - qx0), np.int64)
-    ones_y = np.empty_like(ones_x)
-    n = 0
-    for qy in range(qy0, qy1):
-        for qx in range(qx0, qx1):
-            if mask[qy, qx]:
-                ones_x[n], ones_y[n] = qx, qy
-                n += 1
+    half = 0
+    for r in range(len(runs)):
+        half = max(half, abs(runs[r, 0]), abs(runs[r, 1]), abs(runs[r, 2]))
+    # running[y, x]: the ones left of column x in row y of the mask padded by ``half`` zeros
+    running = np.zeros((h + 2 * half, w + 2 * half + 1), np.int32)
+    for y in range(h):
+        for x in range(w):
+            running[y + half, x + half + 1] = mask[y, x]
+    for y in range(half, h + half):
+        for x in range(1, w + 2 * half + 1):
+            running[y, x] += running[y, x - 1]
     rings = len(ring_pixels)
-    counts = np.zeros(rings, np.int64)
-    errors = np.empty((y1 - y0, x1 - x0), np.float32)
-    for py in range(y0, y1):
-        for px in range(x0, x1):
-            counts[:] = 0
-            for k in range(n):
-                dx, dy = ones_x[k] - px, ones_y[k] - py
-                if -half <= dx <= half and -half <= dy <= half:
-                    ring = ring_of[dx * dx + dy * dy]
-                    if ring >= 0:
-                        counts[ring] += 1
+    rows, cols = y1 - y0, x1 - x0
+    counts = np.zeros((rings, rows, cols), np.int32)
+    for r in range(len(runs)):
+        dy, first, last, ring = runs[r, 0], runs[r, 1], runs[r, 2], runs[r, 3]
+        for py in range(rows):
+            row = running[y0 + py + dy + half]
+            base_first, base_last = x0 + half + first, x0 + half + last + 1
+            out = counts[ring, py]
+            for px in range(cols):
+                out[px] += row[base_last + px] - row[base_first + px]
+    errors = np.empty((rows, cols), np.float32)
+    for py in range(rows):
+        for px in range(cols):
             total = 0.0
             for ring in range(rings):
-                d = counts[ring] / ring_pixels[ring] - template[ring]
+                d = counts[ring, py, px] / ring_pixels[ring] - template[ring]
                 total += d * d
-            errors[py - y0, px - x0] = total / rings
+            errors[py, px] = total / rings
     return errors
