@@ -339,11 +339,10 @@ class SimCamera(Camera):
         if self._renderer is None:
             self._renderer = self._factory()
         gain = self._exposure_ms / self._nominal_exposure_ms
-        if scene is not None:
-            levels = self._renderer.render_levels(axis, scene)
-        else:
-            levels = self._target_levels(self._renderer, axis)
         light = self._light_levels()
+        if scene is not None:
+            return Frame(self._renderer.render(axis, scene, gain, light), now, self._exposure_ms)
+        levels = self._target_levels(self._renderer, axis)
         if light is not None:
             levels = cv2.add(levels, light)
         return Frame(self._renderer.expose(levels, gain), now, self._exposure_ms)

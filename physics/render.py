@@ -121,6 +121,8 @@ class BrightfieldRenderer:
         self._cached_axis: tuple[float, float] | None = None
         self._linear_grid: np.ndarray | None = None
         self._background: np.ndarray | None = None
+        # the background exposed, by (stage position, exposure, noise frame); one position
+        self._exposed: dict[tuple[Any, float, int], np.ndarray] = {}
         self._body_um = oem.outer_outline_um()
         self._chamber_um = oem.chamber_outline_um()
         self._aperture_um = oem.aperture_outline_um()
@@ -195,12 +197,14 @@ class BrightfieldRenderer:
         dirty.append((bx0, by0, bx1, by1))
 
     def _draw_free(self, frame: np.ndarray, centre: np.ndarray, theta_rad: float, radius_um: float,
-                   is_cell: bool, dirty: list[tuple[int, int, int, int]]) -> None:
-        """A cell or a piece of debris centred at ``centre`` (distorted pixels)."""
+                   is_cell: bool, dirty: list[tuple[int, int, int, int]]
+                   ) -> tuple[int, int, int, int] | None:
+        """A cell or a piece of debris centred at ``centre`` (distorted pixels); returns the
+        box that the drawing may have changed (None: outside the frame)."""
         radius_px = radius_um / self.camera.pixel_size_um
         h, w = frame.shape
         if not (-radius_px <= centre[0] <= w + radius_px and -radius_px <= centre[1] <= h + radius_px):
-            return
+            return None
         c = tuple(int(v) for v in np.round(centre * _SUBPIXEL))
         if is_cell:
             cv2.circle(frame, c, int(radius_px * _SUBPIXEL), self.levels.cell_centre, -1, cv2.LINE_AA,
@@ -214,10 +218,19 @@ class BrightfieldRenderer:
         pad = int(radius_px) + 4
         x, y = int(centre[0]), int(centre[1])
         dirty.append((max(x - pad, 0), max(y - pad, 0), min(x + pad + 1, w), min(y + pad + 1, h)))
+        # what the drawing reached (a thick ring may reach past the blurred box)
+        reach = int(radius_px + max(1, radius_px / 4)) + 3
+        return max(x - reach, 0), max(y - reach, 0), min(x + reach + 1, w), min(y + reach + 1, h)
 
     # ---------------------------------------------------------------- frames
     def render_levels(self, axis_um: np.ndarray, scene: Scene) -> np.ndarray:
         """The noiseless uint8 frame before vignetting (radiance levels, 255 saturates)."""
+        return self._render_levels(axis_um, scene)[0]
+
+    def _render_levels(self, axis_um: np.ndarray, scene: Scene
+                       ) -> tuple[np.ndarray, list[tuple[int, int, int, int]]]:
+        """:meth:`render_levels`, and the boxes (x0, y0, x1, y1) outside which every pixel
+        is the background's."""
         frame = self.background(axis_um).copy()
         dirty: list[tuple[int, int, int, int]] = []
         damage = scene.oem_damage if scene.oem_damage is not None else np.zeros((len(scene.oem_xy_um), 2))
@@ -227,18 +240,44 @@ class BrightfieldRenderer:
         # far outside the field the distortion model would fold an object into the frame
         near = self.camera.near_sensor(free_xy, axis_um)
         centres = self.camera.device_to_pixel(free_xy[near], axis_um)
+        drawn = []
         for centre, theta, radius, cell in zip(centres, scene.free_theta_rad[near],
                                                scene.free_radius_um[near], scene.free_is_cell[near]):
-            self._draw_free(frame, centre, float(theta), float(radius), bool(cell), dirty)
-        if self.psf_sigma_px > 0:
-            pad = int(np.ceil(3 * self.psf_sigma_px))
-            h, w = frame.shape
-            for x0, y0, x1, y1 in dirty:
-                x0, y0, x1, y1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
-                if x1 > x0 and y1 > y0:
-                    frame[y0:y1, x0:x1] = cv2.GaussianBlur(frame[y0:y1, x0:x1], (0, 0),
-                                                           self.psf_sigma_px)
-        return frame
+            box = self._draw_free(frame, centre, float(theta), float(radius), bool(cell), dirty)
+            if box is not None:
+                drawn.append(box)
+        if self.psf_sigma_px <= 0:
+            return frame, dirty + drawn
+        pad = int(np.ceil(3 * self.psf_sigma_px))
+        h, w = frame.shape
+        blurred = []
+        for x0, y0, x1, y1 in dirty:
+            x0, y0, x1, y1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
+            if x1 > x0 and y1 > y0:
+                frame[y0:y1, x0:x1] = cv2.GaussianBlur(frame[y0:y1, x0:x1], (0, 0),
+                                                       self.psf_sigma_px)
+                blurred.append((x0, y0, x1, y1))
+        return frame, blurred + drawn
+
+    def render_exposed(self, axis_um: np.ndarray, scene: Scene, exposure_gain: float = 1.0
+                       ) -> np.ndarray:
+        """:meth:`expose` of :meth:`render_levels`, bit for bit, exposing only the pixels that
+        the scene's bodies changed: the background's exposure with each noise frame is kept
+        until the stage moves (exposure is a function of each pixel's level, gain and noise)."""
+        levels, changed = self._render_levels(axis_um, scene)
+        noise = int(self._rng.integers(len(self._noise)))
+        key = (self._cached_axis, exposure_gain, noise)
+        base = self._exposed.get(key)
+        if base is None:
+            if any(k[:2] != key[:2] for k in self._exposed):
+                self._exposed.clear()  # another stage position or exposure
+            base = self._exposed[key] = self._expose_with(self.background(axis_um), exposure_gain,
+                                                          noise)
+        out = base.copy()
+        for x0, y0, x1, y1 in changed:
+            out[y0:y1, x0:x1] = self._expose_with(levels[y0:y1, x0:x1], exposure_gain, noise,
+                                                  (x0, y0, x1, y1))
+        return out
 
     def render(self, axis_um: np.ndarray, scene: Scene, exposure_gain: float = 1.0,
                light: np.ndarray | None = None) -> np.ndarray:
@@ -247,10 +286,9 @@ class BrightfieldRenderer:
         ``light`` (uint8 levels, optional) is projected light that reaches the camera
         (the calibration filter in); it adds to the scene's radiance.
         """
-        levels = self.render_levels(axis_um, scene)
-        if light is not None:
-            levels = cv2.add(levels, light)
-        return self.expose(levels, exposure_gain)
+        if light is None:
+            return self.render_exposed(axis_um, scene, exposure_gain)
+        return self.expose(cv2.add(self.render_levels(axis_um, scene), light), exposure_gain)
 
     @property
     def noise_state(self) -> Mapping[str, Any]:
@@ -263,9 +301,19 @@ class BrightfieldRenderer:
 
     def expose(self, levels: np.ndarray, exposure_gain: float = 1.0) -> np.ndarray:
         """Radiance levels (uint8, 255 saturates) to a uint16 frame of the sensor."""
-        frame = cv2.multiply(levels, self._gain, scale=exposure_gain / 255.0)
+        return self._expose_with(levels, exposure_gain, int(self._rng.integers(len(self._noise))))
+
+    def _expose_with(self, levels: np.ndarray, exposure_gain: float, noise: int,
+                     box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """:meth:`expose` with noise frame ``noise``, of the frame or of its ``box``
+        (x0, y0, x1, y1) given ``levels`` of that box."""
+        gain, noise_adu = self._gain, self._noise[noise]
+        if box is not None:
+            x0, y0, x1, y1 = box
+            gain, noise_adu = gain[y0:y1, x0:x1], noise_adu[y0:y1, x0:x1]
+        frame = cv2.multiply(levels, gain, scale=exposure_gain / 255.0)
         adu = cv2.LUT(frame, self._adu_lut)  # level -> ADU, less the noise pedestal
-        out = cv2.add(adu, self._noise[int(self._rng.integers(len(self._noise)))])
+        out = cv2.add(adu, noise_adu)
         # Glare is far brighter than the illumination: it saturates wherever the lens puts it,
         # and so does anything that the exposure pushes past full scale.
         saturated = cv2.compare(levels, _GLARE_LEVEL, cv2.CMP_GE)

@@ -173,3 +173,30 @@ def test_the_projector_s_derived_constants_are_computed_once_and_cannot_be_chang
     for constant in (g.linear, g.um_per_px, g.centre_px):
         with pytest.raises(ValueError, match="read-only"):
             constant[0] = 0.0
+
+
+@pytest.mark.parametrize("exposure_ms", [10.0, 25.0])
+def test_exposing_only_what_the_bodies_changed_gives_the_whole_frames_bits(exposure_ms):
+    """render_exposed keeps the background's exposure per noise frame while the stage stays
+    and exposes only the boxes that moving bodies changed: every frame, with OEMs, cells and
+    debris moving between them and the stage moving away and back, has the bits of exposing
+    the whole rendered frame (the noise sequence rewound for each)."""
+    rig = SimulatedRig(load_scenario("paper-on-device"), 5, clock_s=lambda: 0.0)
+    rig.camera.warm_up()
+    renderer = rig.camera._renderer
+    gain = exposure_ms / 10.0  # of the scenario's exposure
+    x0, y0, x1, y1 = rig.stage.get_limits_um()
+    free = np.asarray(rig.world.free_xy_um)
+    for k, (fx, fy) in enumerate([(0.5, 0.5)] * 6 + [(0.2, 0.8)] * 2 + [(0.5, 0.5)] * 4):
+        rig.stage.set_position_um(x0 + fx * (x1 - x0), y0 + fy * (y1 - y0))
+        scene = rig.camera.scene()
+        scene.oem_xy_um[k % len(scene.oem_xy_um)] += [9.0 * k, -4.0]
+        scene.free_xy_um = free + [[3.0 * k, 2.0 * k]]
+        if k >= 9:  # cells so large that their drawn ring reaches past the blurred box
+            scene.free_is_cell = np.ones(len(free), bool)
+            scene.free_radius_um = np.full(len(free), 150.0)
+        axis = rig.camera._optics.axis_um()
+        state = renderer.noise_state
+        whole = renderer.expose(renderer.render_levels(axis, scene), gain)
+        renderer.noise_state = state
+        assert np.array_equal(renderer.render_exposed(axis, scene, gain), whole), k
