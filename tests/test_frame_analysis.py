@@ -13,12 +13,17 @@ from twin.perception.frame_analysis import FrameAnalysis, ProcessFrameAnalysis
 from twin.perception.labeling import LabelingSettings
 
 
-def test_the_child_process_finds_the_same_oems_and_labels_the_same_frame():
+def frame_and_analysis_arguments() -> tuple[np.ndarray, tuple]:
+    """A frame of paper-on-device seed 0, and FrameAnalysis's arguments for its camera."""
     scenario = load_scenario("paper-on-device")
     rig = SimulatedRig(scenario, 0, clock_s=lambda: 0.0)
-    image = rig.camera.snap().image
-    arguments = (CogwheelGeometry.from_config(scenario.oems), central(scenario.optics.pixel_size_um),
-                 rig.camera.get_bit_depth(), LabelingSettings())
+    return rig.camera.snap().image, (
+        CogwheelGeometry.from_config(scenario.oems), central(scenario.optics.pixel_size_um),
+        rig.camera.get_bit_depth(), LabelingSettings())
+
+
+def test_the_child_process_finds_the_same_oems_and_labels_the_same_frame():
+    image, arguments = frame_and_analysis_arguments()
     inline = FrameAnalysis(*arguments).analyse(image)
     child = ProcessFrameAnalysis(*arguments, shape=image.shape)
     try:
@@ -34,11 +39,7 @@ def test_the_child_process_finds_the_same_oems_and_labels_the_same_frame():
 
 
 def test_the_child_process_searches_windows_as_the_calling_thread_does():
-    scenario = load_scenario("paper-on-device")
-    rig = SimulatedRig(scenario, 0, clock_s=lambda: 0.0)
-    image = rig.camera.snap().image
-    arguments = (CogwheelGeometry.from_config(scenario.oems), central(scenario.optics.pixel_size_um),
-                 rig.camera.get_bit_depth(), LabelingSettings())
+    image, arguments = frame_and_analysis_arguments()
     inline = FrameAnalysis(*arguments)
     whole, _labeled = inline.analyse(image)
     windows = np.array([[d.x_px, d.y_px] for d in whole])
