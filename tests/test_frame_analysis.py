@@ -97,3 +97,39 @@ def test_frames_between_whole_ones_are_searched_around_the_tracked_oems():
     assert kinds == [True, False, False, True] + [False] * 7 + [True]
     kinds, _ = whole_frames(1, {})
     assert all(kinds)
+
+
+def test_a_frame_searched_in_windows_frees_the_oems_it_found_in_m():
+    """A whole frame that missed an OEM stitched its body into M as an obstacle; a windowed
+    frame that finds it frees its disc (and says where, for the clearance), and writes
+    nothing else; when nothing is to be freed it returns None."""
+    from hardware.interfaces import Frame
+    from twin.calibration import LoopCalibration
+    from twin.perception.pipeline import Observation, VisionPerception
+
+    scenario = load_scenario("paper-on-device")
+
+    class _Camera:
+        def get_bit_depth(self) -> int:
+            return 16
+
+    vision = VisionPerception(scenario, LoopCalibration.nominal(scenario), _Camera(),
+                              (0.0, 0.0, 3300.0, 2300.0))
+    stitcher = vision.stitcher
+    stitcher.obstacles[:] = 0
+    stitcher.obstacles[100:140, 200:240] = 1  # an OEM's body, stitched in
+    stitcher.obstacles[10:20, 10:20] = 1  # a structure elsewhere
+    before = stitcher.obstacles.copy()
+    oem_um = stitcher.origin_um + (np.array([220.0, 120.0]) + 0.5) * stitcher.resolution_um
+    windowed = Observation(Frame(np.zeros((4, 4), np.uint16), 0.0, 10.0), np.zeros(2), [],
+                           oem_um[None, :], np.zeros(1), np.zeros((1, 8)), None)
+    window = vision.stitch(windowed)
+    assert window is not None
+    r0, c0, r1, c1 = window
+    yy, xx = np.mgrid[0:before.shape[0], 0:before.shape[1]]
+    disc = np.hypot(xx - 220, yy - 120) <= vision.clear_radius_um / stitcher.resolution_um - 1
+    assert not stitcher.obstacles[disc].any() and before[disc].any()
+    assert np.array_equal(stitcher.obstacles[~disc & ~((yy >= r0) & (yy < r1) & (xx >= c0) & (xx < c1))],
+                          before[~disc & ~((yy >= r0) & (yy < r1) & (xx >= c0) & (xx < c1))])
+    assert stitcher.obstacles[10:20, 10:20].all()
+    assert vision.stitch(windowed) is None  # nothing left to free

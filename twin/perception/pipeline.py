@@ -110,11 +110,14 @@ class VisionPerception:
                ) -> tuple[int, int, int, int] | None:
         """Write the observation's labeled frame into M; its OEMs, and the OEMs at
         ``also_oems_um`` ((k, 2) map um: found in the frame by other means), are not obstacles.
-        Returns the map window written (r0, c0, r1, c1), None for a frame not labeled."""
-        if observation.labeled is None:
-            return None
+        A frame searched only in windows (not labeled) writes nothing but those OEMs'
+        discs: a whole frame that missed an OEM stitched its body in as an obstacle, and the
+        windows that find it free it again before the next whole frame.
+        Returns the map window written (r0, c0, r1, c1); None: nothing changed."""
         oems = observation.xy_um if also_oems_um is None else \
             np.vstack([observation.xy_um, np.asarray(also_oems_um, float).reshape(-1, 2)])
+        if observation.labeled is None:
+            return self.stitcher.clear_discs(oems, self.clear_radius_um)
         return self.stitcher.integrate(observation.labeled, observation.axis_um, oems,
                                        self.clear_radius_um)
 

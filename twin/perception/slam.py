@@ -94,6 +94,32 @@ class MapStitcher:
         self.observed[r0:r1, c0:c1] |= inside
         return window
 
+    def clear_discs(self, xy_um: np.ndarray, radius_um: float) -> tuple[int, int, int, int] | None:
+        """Free M within ``radius_um`` of each point ((k, 2) map um: OEMs seen in a frame that
+        is not stitched); returns the window (r0, c0, r1, c1) of the pixels that changed, or
+        None when none did (an OEM is not an obstacle to itself)."""
+        radius_px = int(np.ceil(radius_um / self.resolution_um))
+        rows, cols = self.obstacles.shape
+        changed: list[tuple[int, int, int, int]] = []
+        for xy in np.asarray(xy_um, float).reshape(-1, 2):
+            col, row = ((xy - self.origin_um) / self.resolution_um).round().astype(int)
+            r0, c0 = max(row - radius_px, 0), max(col - radius_px, 0)
+            r1, c1 = min(row + radius_px + 1, rows), min(col + radius_px + 1, cols)
+            if r1 <= r0 or c1 <= c0:
+                continue
+            view = self.obstacles[r0:r1, c0:c1]
+            disc = np.zeros_like(view)
+            cv2.circle(disc, (col - c0, row - r0), radius_px, 1, -1)
+            hit = (view > 0) & (disc > 0)
+            if hit.any():
+                view[hit] = 0
+                changed.append((r0, c0, r1, c1))
+        if not changed:
+            return None
+        boxes = np.array(changed)
+        return (int(boxes[:, 0].min()), int(boxes[:, 1].min()), int(boxes[:, 2].max()),
+                int(boxes[:, 3].max()))
+
     def clearance_um(self) -> np.ndarray:
         """Distance (um) to the nearest obstacle over the whole map, float32."""
         free = np.ascontiguousarray((self.obstacles == 0).astype(np.uint8))
