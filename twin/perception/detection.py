@@ -31,6 +31,11 @@ frame it was given (distorted, as the camera sees them).
 3. Orientation: the maximum of the distance transform of the non-body pixels
    over the annulus between the chamber and the outer rim is the aperture; its
    direction from the centre is ``theta``.
+
+Between whole frames, :meth:`OemDetector.detect_in_windows` runs the same steps
+in windows around predicted centres only, thresholded against the background
+envelope of an earlier whole frame from the same stage position (the closing
+removes every OEM from it), which it does not recompute.
 """
 
 from __future__ import annotations
