@@ -75,16 +75,13 @@ class RingCounter:
         if not (0 <= x0 <= x1 <= mask.shape[1] and 0 <= y0 <= y1 <= mask.shape[0]):
             raise ValueError(f"window {window} does not lie within the mask {mask.shape}")
         return _window_errors(np.ascontiguousarray(mask != 0), x0, y0, x1, y1, self.runs,
-                              self.ring_pixels, self.template_apt)
+                              self.half_px, self.ring_pixels, self.template_apt)
 
 
 @cached_njit(nogil=True)
 def _window_errors(mask: np.ndarray, x0: int, y0: int, x1: int, y1: int, runs: np.ndarray,
-                   ring_pixels: np.ndarray, template: np.ndarray) -> np.ndarray:
+                   half: int, ring_pixels: np.ndarray, template: np.ndarray) -> np.ndarray:
     h, w = mask.shape
-    half = 0
-    for r in range(len(runs)):
-        half = max(half, abs(runs[r, 0]), abs(runs[r, 1]), abs(runs[r, 2]))
     # running[y, x]: the ones left of column x in row y of the mask padded by ``half`` zeros
     running = np.zeros((h + 2 * half, w + 2 * half + 1), np.int32)
     for y in range(h):
