@@ -36,6 +36,11 @@ _FRAMES_IN_FLIGHT = 2  # frames that may have begun before the scene moved, not 
 _POLL_S = 0.002
 
 
+def _number(frame: tuple[Any, Any]) -> int:
+    """The sequence number of a popped (image, metadata) frame (-1 without one)."""
+    return int(frame[1].get("ImageNumber", -1))
+
+
 def _call(what: str, action: Callable[..., Any], *args: Any) -> Any:
     """``action(*args)`` with Micro-Manager's errors as a DeviceError naming ``what``."""
     try:
@@ -69,10 +74,12 @@ class MMCamera(Camera):
     """Frames of a continuous sequence acquisition: ``snap`` gives the newest frame that it
     has not given before, waiting for one at most ``timeout_s``. After ``scene_moved()`` (the
     stage came to rest, the projector or a filter changed) it waits for the third frame to
-    arrive after the newest one then: the next two may have begun before (one exposed while
-    the one before it is read out, as sCMOS cameras overlap them; the twin's renderer under
-    load lags the same way: with the second frame, one calibration frame of eight under a
-    heavy load still showed the stage before its move had ended)."""
+    arrive after the change: the first two may have begun before it (one exposed while the
+    one before it is read out, as sCMOS cameras overlap them). Frames are counted from the
+    first arrival, not from the newest frame at hand when the scene moved: the circular
+    buffer drops frames that nobody takes (Micro-Manager's when it fills; pymmcore-plus's
+    Python buffer drops them all when its write position wraps), so the newest frame at hand
+    may be seconds old while one begun before the change is still to come."""
 
     def __init__(self, core: Any, label: str, clock_s: Callable[[], float], timeout_s: float) -> None:
         self._core = core
@@ -80,7 +87,8 @@ class MMCamera(Camera):
         self._clock_s = clock_s
         self._timeout_s = timeout_s
         self._last_number = -1  # the frame that snap gave last
-        self._moved_number = -2  # the newest frame when the scene last moved
+        self._moved_number = -2  # the frame before the first to arrive after the scene moved
+        self._moved_pending = False  # the scene moved and no frame has arrived since
         self._newest: tuple[np.ndarray, Any] | None = None  # the newest frame popped
         self._running = False
         self._start_s = 0.0
@@ -99,12 +107,13 @@ class MMCamera(Camera):
         with self._lock:
             self._ensure_running()
             deadline = time.monotonic() + self._timeout_s
-            wanted = max(self._last_number + 1, self._moved_number + _FRAMES_IN_FLIGHT + 1)
             while True:
                 self._drain()
-                if self._newest is not None and int(self._newest[1].get("ImageNumber", -1)) >= wanted:
+                wanted = max(self._last_number + 1, self._moved_number + _FRAMES_IN_FLIGHT + 1)
+                if (not self._moved_pending and self._newest is not None
+                        and _number(self._newest) >= wanted):
                     image, metadata = self._newest
-                    number = int(metadata.get("ImageNumber", -1))
+                    number = _number(self._newest)
                     break
                 if not self._core.isSequenceRunning(self._label):
                     raise DeviceError(f"camera {self._label!r}: the sequence acquisition stopped")
@@ -122,13 +131,15 @@ class MMCamera(Camera):
         and polling an empty buffer copies nothing."""
         while self._core.getRemainingImageCount() > 0:
             self._newest = _call(f"camera {self._label!r}", self._core.popNextImageAndMD)
+            if self._moved_pending:  # the first frame since the scene moved: it may be stale
+                self._moved_number = _number(self._newest) - 1
+                self._moved_pending = False
 
     def scene_moved(self) -> None:
         """The scene has just changed at once (a stage move ended): frames begun before are stale."""
         with self._lock:
-            self._drain()
-            if self._newest is not None:
-                self._moved_number = int(self._newest[1].get("ImageNumber", -1))
+            self._drain()  # every frame at hand arrived before the change
+            self._moved_pending = True
 
     def get_shape_px(self) -> tuple[int, int]:
         return int(self._core.getImageHeight()), int(self._core.getImageWidth())

@@ -213,3 +213,57 @@ def test_calibrating_the_twin_through_micromanager_meets_the_calibration_bounds(
     assert abs(errors["stage_theta_error_deg"]) <= 0.05
     assert abs(errors["stage_scale_error_pct"]) <= 0.1
     assert errors["projector_rms_px"] <= 0.5
+
+
+class _ScriptedCore:
+    """The few calls of Micro-Manager's core that MMCamera makes, over a scripted circular
+    buffer: frames arrive one a poll from ``to_come``; ``drop`` loses frames unseen, as a full
+    buffer does. Each frame's pixels hold its sequence number."""
+
+    def __init__(self) -> None:
+        self.buffer: list[int] = []
+        self.to_come: list[int] = []
+        self.running = False
+        self.polled = False
+
+    def setCameraDevice(self, label: str) -> None:
+        pass
+
+    def isSequenceRunning(self, label: str) -> bool:
+        return self.running
+
+    def startContinuousSequenceAcquisition(self, interval_ms: float) -> None:
+        self.running = True
+
+    def getRemainingImageCount(self) -> int:
+        if not self.buffer:  # the first look finds nothing new; the next, a poll later, a frame
+            if self.polled and self.to_come:
+                self.buffer.append(self.to_come.pop(0))
+            self.polled = not self.polled
+        return len(self.buffer)
+
+    def popNextImageAndMD(self) -> tuple[np.ndarray, dict[str, str]]:
+        number = self.buffer.pop(0)
+        return np.full((2, 2), number, np.uint16), {"ImageNumber": str(number)}
+
+    def getExposure(self, label: str) -> float:
+        return 10.0
+
+
+def test_after_the_scene_moves_the_camera_gives_the_third_frame_to_arrive_even_if_frames_were_dropped() -> None:
+    from hardware.micromanager import MMCamera
+
+    core = _ScriptedCore()
+    camera = MMCamera(core, "Camera", lambda: 0.0, timeout_s=2.0)
+    core.to_come = [0, 1]
+    assert int(camera.snap().image[0, 0]) == 1  # the first frame may have begun before the start
+    # frames at hand when the stage comes to rest arrived before: the third after them counts
+    core.buffer = [2, 3]
+    camera.scene_moved()
+    core.to_come = [4, 5, 6, 7]
+    assert int(camera.snap().image[0, 0]) == 6
+    # frames 7 to 40 were dropped unseen (a buffer nobody emptied for seconds), and frame 41
+    # was being exposed as the stage came to rest: the newest frame at hand (6) says nothing
+    camera.scene_moved()
+    core.to_come = [41, 42, 43, 44]
+    assert int(camera.snap().image[0, 0]) == 43
