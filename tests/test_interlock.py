@@ -90,14 +90,14 @@ def test_a_module_that_stalls_trips(tmp_path):
 
 def test_kinematics_that_stalls_trips_on_lag(tmp_path):
     # The control thread itself hangs: the watchdog, on its own thread, switches the field off.
-    # a bound of 200 ms: loose enough that load alone does not trip it first
-    scenario = scenario_file(tmp_path, "smoke", '\n[realtime]\nmax_lag_periods = 100.0\n'
-                             '[[faults]]\nkind = "module_stalls"\nat_s = 2.0\n'
-                             'module = "kinematics"\ndelay_s = 1.0\n')
+    # a bound of 1 s, as in the other fault tests: a bound of 200 ms was once tripped by the
+    # load of the whole suite alone, at 1.33 s, before the stall
+    scenario = scenario_file(tmp_path, "smoke", LOOSE + '[[faults]]\nkind = "module_stalls"\n'
+                             'at_s = 2.0\nmodule = "kinematics"\ndelay_s = 2.0\n')
     out = tmp_path / "run"
     record = assert_tripped(out, run_realtime(scenario, out, 10), "kinematics_lag")
-    # tripped once the bound had passed, while the 1 s step still hung
-    assert 2.15 <= record["aborted"]["at_s"] < 2.5
+    # tripped once the bound had passed, while the 2 s step still hung
+    assert 2.95 <= record["aborted"]["at_s"] < 3.5
 
 
 def test_camera_that_stops_trips_on_the_frame_gap(tmp_path):
