@@ -217,8 +217,8 @@ def test_calibrating_the_twin_through_micromanager_meets_the_calibration_bounds(
 
 class _ScriptedCore:
     """The few calls of Micro-Manager's core that MMCamera makes, over a scripted circular
-    buffer: frames arrive one a poll from ``to_come``; ``drop`` loses frames unseen, as a full
-    buffer does. Each frame's pixels hold its sequence number."""
+    buffer: frames arrive one a poll from ``to_come``; numbers left out of it are frames that
+    a full buffer dropped unseen. Each frame's pixels hold its sequence number."""
 
     def __init__(self) -> None:
         self.buffer: list[int] = []
