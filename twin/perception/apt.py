@@ -7,7 +7,9 @@ the annuli as normalised kernels (for convolution over a large area);
 :class:`RingCounter` scores a small window of positions by counting the
 image's pixels in each annulus, which is exact (integer counts) and, on a
 window of a few hundred positions, several times faster than the kernels'
-matrix product.
+matrix product. :class:`RingCorrelator` gives over a large crop what
+``cv2.filter2D`` gives with each kernel, bit for bit, computing the crop's
+spectrum once for all the kernels.
 """
 
 from __future__ import annotations
@@ -16,6 +18,14 @@ import cv2
 import numpy as np
 
 from numerics.compiled import cached_njit
+
+# OpenCV's crossCorr (imgproc/src/templmatch.cpp), which cv2.filter2D runs for a float32
+# kernel of at least _DFT_MIN_AREA pixels: tiles of at least _MIN_BLOCK_PX - k + 1 and about
+# _BLOCK_SCALE kernel sizes, each correlated through double-precision DFTs of an optimal size.
+_DFT_MIN_AREA = 130
+_BLOCK_SCALE = 4.5
+_MIN_BLOCK_PX = 256
+_SPECTRA_KEPT = 12  # DFT sizes whose kernel spectra are kept (about 6 MB each at 300 x 300)
 
 
 def ring_kernels(radius_px: float, rings: int) -> np.ndarray:
@@ -40,6 +50,78 @@ def apt_vector(mask: np.ndarray, kernels: np.ndarray) -> np.ndarray:
     y0, x0 = (h - size) // 2, (w - size) // 2
     window = mask[y0:y0 + size, x0:x0 + size].astype(np.float32)
     return (kernels * window[None]).sum(axis=(1, 2))
+
+
+class RingCorrelator:
+    """``cv2.filter2D(image, cv2.CV_32F, kernel, borderType=cv2.BORDER_CONSTANT)`` for each
+    of the ring kernels at once, the same bits.
+
+    filter2D correlates a large kernel by OpenCV's DFT path: it cuts the image into tiles,
+    and for each tile takes the DFT of the kernel and of the tile, multiplies the spectra
+    and transforms back. Done here with the same OpenCV calls on the same tiles, the
+    tile's spectrum is computed once for all the kernels and each kernel's spectrum once
+    for each DFT size: with eight kernels, 9 transforms a tile instead of 24. Rows past
+    ``rows_needed`` are not transformed back (each output row's bits are the same either
+    way). Kernels smaller than OpenCV's DFT threshold go to filter2D itself.
+    """
+
+    def __init__(self, kernels: np.ndarray) -> None:
+        self.kernels = np.ascontiguousarray(kernels, np.float32)
+        self._spectra: dict[tuple[int, int], list[np.ndarray]] = {}
+
+    def means(self, image: np.ndarray, rows_needed: int | None = None) -> np.ndarray:
+        """(rings, h, w) float32: each kernel's correlation with the float32 ``image``,
+        zero outside it; rows from ``rows_needed`` on are left 0."""
+        image = np.ascontiguousarray(image, np.float32)
+        rows, cols = image.shape
+        rows_needed = rows if rows_needed is None else min(max(rows_needed, 0), rows)
+        rings, kh, kw = self.kernels.shape
+        out = np.zeros((rings, rows, cols), np.float32)
+        if kh * kw < _DFT_MIN_AREA:
+            for k, kernel in enumerate(self.kernels):
+                out[k] = cv2.filter2D(image, cv2.CV_32F, kernel, borderType=cv2.BORDER_CONSTANT)
+            out[:, rows_needed:] = 0
+            return out
+        block_w = min(max(round(kw * _BLOCK_SCALE), _MIN_BLOCK_PX - kw + 1), cols)
+        block_h = min(max(round(kh * _BLOCK_SCALE), _MIN_BLOCK_PX - kh + 1), rows)
+        dft_w = max(cv2.getOptimalDFTSize(block_w + kw - 1), 2)
+        dft_h = cv2.getOptimalDFTSize(block_h + kh - 1)
+        block_w, block_h = min(dft_w - kw + 1, cols), min(dft_h - kh + 1, rows)
+        spectra = self._kernel_spectra(dft_h, dft_w)
+        anchor_y, anchor_x = kh // 2, kw // 2
+        tile = np.zeros((dft_h, dft_w), np.float64)
+        product = np.empty_like(tile)
+        for top in range(0, rows_needed, block_h):
+            for left in range(0, cols, block_w):
+                out_h, out_w = min(block_h, rows - top), min(block_w, cols - left)
+                y0, x0 = top - anchor_y, left - anchor_x  # the tile's input, kernel reach around
+                y1, x1 = max(y0, 0), max(x0, 0)
+                y2, x2 = min(y0 + out_h + kh - 1, rows), min(x0 + out_w + kw - 1, cols)
+                tile[:] = 0
+                tile[y1 - y0:y2 - y0, x1 - x0:x2 - x0] = image[y1:y2, x1:x2]
+                spectrum = cv2.dft(tile, flags=0, nonzeroRows=out_h + kh - 1)
+                back_rows = min(out_h, rows_needed - top)
+                for k in range(rings):
+                    cv2.mulSpectrums(spectrum, spectra[k], 0, product, conjB=True)
+                    back = cv2.dft(product, flags=cv2.DFT_INVERSE | cv2.DFT_SCALE,
+                                   nonzeroRows=back_rows)
+                    out[k, top:top + back_rows, left:left + out_w] = back[:back_rows, :out_w]
+        return out
+
+    def _kernel_spectra(self, dft_h: int, dft_w: int) -> list[np.ndarray]:
+        key = (dft_h, dft_w)
+        spectra = self._spectra.pop(key, None)
+        if spectra is None:
+            _rings, kh, kw = self.kernels.shape
+            spectra = []
+            for kernel in self.kernels:
+                padded = np.zeros((dft_h, dft_w), np.float64)
+                padded[:kh, :kw] = kernel
+                spectra.append(cv2.dft(padded, flags=0, nonzeroRows=kh))
+            if len(self._spectra) >= _SPECTRA_KEPT:
+                del self._spectra[next(iter(self._spectra))]  # the least recently used
+        self._spectra[key] = spectra
+        return spectra
 
 
 class RingCounter:

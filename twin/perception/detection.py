@@ -47,7 +47,7 @@ import cv2
 import numpy as np
 
 from scenarios.oem_geometry import CogwheelGeometry
-from twin.perception.apt import RingCounter, apt_vector, ring_kernels
+from twin.perception.apt import RingCorrelator, RingCounter, apt_vector, ring_kernels
 from twin.perception.components import components_with_stats
 
 
@@ -161,6 +161,7 @@ class OemDetector:
         self.kernels = ring_kernels(self.apt_radius_px, s.rings)
         self.template_apt = apt_vector(self.template, self.kernels)
         self.ring_counter = RingCounter(self.kernels, self.template_apt)
+        self.ring_correlator = RingCorrelator(self.kernels)
         self.block_px = int(self.diameter_px * 1.5) | 1
         # Orientation: the annulus between the chamber and the teeth's roots.
         self.ring_inner_px = geometry.chamber_diameter_um / 2 * px_per_um
@@ -305,12 +306,12 @@ class OemDetector:
             return self.ring_counter.errors(crop, window)
         half_k = self.kernels.shape[1] // 2
         padded = cv2.copyMakeBorder(crop, half_k, half_k, half_k, half_k, cv2.BORDER_CONSTANT, 0)
-        errors = np.zeros(crop.shape, np.float32)
-        for k, kernel in enumerate(self.kernels):
-            ring_mean = cv2.filter2D(padded, cv2.CV_32F, kernel, borderType=cv2.BORDER_CONSTANT)
-            errors += (ring_mean[half_k:half_k + crop.shape[0], half_k:half_k + crop.shape[1]]
+        ring_means = self.ring_correlator.means(padded, rows_needed=half_k + wy1)
+        errors = np.zeros((wy1 - wy0, wx1 - wx0), np.float32)
+        for k in range(len(self.kernels)):
+            errors += (ring_means[k, half_k + wy0:half_k + wy1, half_k + wx0:half_k + wx1]
                        - self.template_apt[k]) ** 2
-        return errors[wy0:wy1, wx0:wx1] / len(self.kernels)
+        return errors / len(self.kernels)
 
     def _refine_centre(self, crop: np.ndarray, origin: tuple[int, int], x: float, y: float
                        ) -> tuple[float, float]:
