@@ -229,3 +229,34 @@ def test_windowed_detection_refuses_an_envelope_of_another_frame_size():
     _found, envelope = detector.detect_with_envelope(image[:1024, :1024])
     with pytest.raises(ValueError, match="envelope"):
         detector.detect_in_windows(image, np.array([[500.0, 500.0]]), envelope)
+
+
+def _orientation_over_the_whole_crop(detector: OemDetector, crop: np.ndarray,
+                                     origin: tuple[int, int], x: float, y: float) -> float:
+    """The aperture's direction computed over every pixel of the crop (the reference)."""
+    import cv2
+
+    distance = cv2.distanceTransform(np.ascontiguousarray((crop <= 0).astype(np.uint8)),
+                                     cv2.DIST_L2, 3)
+    yy, xx = np.mgrid[0:crop.shape[0], 0:crop.shape[1]]
+    rel_x, rel_y = xx + origin[0] - x, yy + origin[1] - y
+    r = np.hypot(rel_x, rel_y)
+    ring = (r >= detector.ring_inner_px) & (r <= detector.ring_outer_px)
+    if not ring.any():
+        return 0.0
+    near_peak = ring & (distance >= 0.8 * np.where(ring, distance, -1.0).max())
+    return float(np.arctan2(rel_y[near_peak].mean(), rel_x[near_peak].mean()))
+
+
+def test_the_orientation_looks_only_at_the_ring_and_gives_the_whole_crops_bits():
+    detector = OemDetector(CogwheelGeometry.from_config(load_scenario("paper-on-device").oems), 1.65)
+    rng = np.random.default_rng(11)
+    for _ in range(400):  # crops smaller and larger than the ring, centres on and off them
+        h, w = (int(v) for v in rng.integers(5, 220, 2))
+        crop = (rng.random((h, w)) < rng.uniform(0, 0.5)).astype(np.float32)
+        origin = (int(rng.integers(-40, 200)), int(rng.integers(-40, 200)))
+        x, y = origin[0] + rng.uniform(-60, w + 60), origin[1] + rng.uniform(-60, h + 60)
+        if rng.random() < 0.2:
+            x, y = float(round(x)), float(round(y))
+        assert detector._orientation(crop, origin, x, y) == \
+            _orientation_over_the_whole_crop(detector, crop, origin, x, y)

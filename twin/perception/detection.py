@@ -344,7 +344,17 @@ class OemDetector:
         body = crop > 0
         free = np.ascontiguousarray((~body).astype(np.uint8))
         distance = cv2.distanceTransform(free, cv2.DIST_L2, 3)
-        yy, xx = np.mgrid[0:crop.shape[0], 0:crop.shape[1]]
+        if not (np.isfinite(x) and np.isfinite(y)):
+            return 0.0
+        # the ring's pixels lie in its square (a pixel's margin); in raster order, as in the crop
+        reach = int(np.ceil(self.ring_outer_px)) + 2
+        cx, cy = int(np.floor(x)) - origin[0], int(np.floor(y)) - origin[1]
+        bx0, by0 = max(cx - reach, 0), max(cy - reach, 0)
+        bx1, by1 = min(cx + reach + 1, crop.shape[1]), min(cy + reach + 1, crop.shape[0])
+        if bx1 <= bx0 or by1 <= by0:
+            return 0.0
+        distance = distance[by0:by1, bx0:bx1]
+        yy, xx = np.mgrid[by0:by1, bx0:bx1]
         rel_x, rel_y = xx + origin[0] - x, yy + origin[1] - y
         r = np.hypot(rel_x, rel_y)
         ring = (r >= self.ring_inner_px) & (r <= self.ring_outer_px)
