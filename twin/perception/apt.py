@@ -20,7 +20,8 @@ import numpy as np
 from numerics.compiled import cached_njit
 
 # OpenCV's crossCorr (imgproc/src/templmatch.cpp), which cv2.filter2D runs for a float32
-# kernel of at least _DFT_MIN_AREA pixels: tiles of at least _MIN_BLOCK_PX - k + 1 and about
+# kernel of at least _DFT_MIN_AREA pixels (130 with SSE3, 50 without; below 130 filter2D
+# itself is called, so both hold): tiles of at least _MIN_BLOCK_PX - k + 1 and about
 # _BLOCK_SCALE kernel sizes, each correlated through double-precision DFTs of an optimal size.
 _DFT_MIN_AREA = 130
 _BLOCK_SCALE = 4.5
