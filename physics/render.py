@@ -24,6 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from numerics.compiled import cached_njit
 from physics.device_map import DeviceMap
 from physics.optics import CameraModel
 from scenarios.oem_geometry import CogwheelGeometry
@@ -85,6 +86,35 @@ def _device_texture(device: DeviceMap, scratches: int, rng: np.random.Generator,
     return texture
 
 
+def _level_products(exposure_gain: float) -> np.ndarray:
+    """(256, 256) uint8: ``cv2.multiply(level, gain, scale=exposure_gain / 255)`` for every
+    level and vignetting gain, by OpenCV itself (its result per pixel does not depend on where
+    the pixel lies in an array: checked over row widths 1-69 and single pixels)."""
+    level, gain = np.meshgrid(np.arange(256, dtype=np.uint8), np.arange(256, dtype=np.uint8),
+                              indexing="ij")
+    return cv2.multiply(level.reshape(1, -1), gain.reshape(1, -1),
+                        scale=exposure_gain / 255.0).reshape(256, 256)
+
+
+@cached_njit()
+def _expose_boxes(levels: np.ndarray, gain: np.ndarray, noise_adu: np.ndarray, boxes: np.ndarray,
+                  products: np.ndarray, adu_lut: np.ndarray, full_scale: int,
+                  saturate_past_full: bool, out: np.ndarray) -> None:
+    """``out`` in each box (x0, y0, x1, y1) := the exposure of ``levels`` there, pixel by pixel
+    the integer steps of ``BrightfieldRenderer._expose_with`` (boxes may overlap)."""
+    full = np.int64(full_scale)
+    for b in range(boxes.shape[0]):
+        for y in range(boxes[b, 1], boxes[b, 3]):
+            for x in range(boxes[b, 0], boxes[b, 2]):
+                level = levels[y, x]
+                product = products[level, gain[y, x]]
+                adu = np.int64(adu_lut[product]) + np.int64(noise_adu[y, x])
+                adu = min(adu, full)  # cv2.add saturates at 65535, cv2.min at full scale below
+                if level >= _GLARE_LEVEL or (saturate_past_full and product >= 255):
+                    adu |= full
+                out[y, x] = adu
+
+
 class BrightfieldRenderer:
     """Renders uint16 frames of ``camera.width_px`` x ``camera.height_px``."""
 
@@ -123,6 +153,11 @@ class BrightfieldRenderer:
         self._background: np.ndarray | None = None
         # the background exposed, by (stage position, exposure, noise frame); one position
         self._exposed: dict[tuple[Any, float, int], np.ndarray] = {}
+        self._products: dict[float, np.ndarray] = {}  # by exposure gain: _level_products
+        # the levels of the last frame, of background _levels_of, which _levels_changed cover
+        self._levels: np.ndarray | None = None
+        self._levels_of: np.ndarray | None = None
+        self._levels_changed: list[tuple[int, int, int, int]] = []
         self._body_um = oem.outer_outline_um()
         self._chamber_um = oem.chamber_outline_um()
         self._aperture_um = oem.aperture_outline_um()
@@ -192,28 +227,28 @@ class BrightfieldRenderer:
         view = frame[by0:by1, bx0:bx1]
         m = mask[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0] > 0
         r = rim[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0] > 0
-        view[m] = self.levels.oem_body
-        view[r] = self.levels.oem_rim
+        np.putmask(view, m, self.levels.oem_body)
+        np.putmask(view, r, self.levels.oem_rim)
         dirty.append((bx0, by0, bx1, by1))
 
-    def _draw_free(self, frame: np.ndarray, centre: np.ndarray, theta_rad: float, radius_um: float,
-                   is_cell: bool, dirty: list[tuple[int, int, int, int]]
-                   ) -> tuple[int, int, int, int] | None:
-        """A cell or a piece of debris centred at ``centre`` (distorted pixels); returns the
-        box that the drawing may have changed (None: outside the frame)."""
+    def _draw_free(self, frame: np.ndarray, centre: np.ndarray, fixed: tuple[int, int],
+                   theta_rad: float, radius_um: float, is_cell: bool,
+                   dirty: list[tuple[int, int, int, int]]) -> tuple[int, int, int, int] | None:
+        """A cell or a piece of debris centred at ``centre`` (distorted pixels; ``fixed``: it
+        rounded to OpenCV's fixed point); returns the box that the drawing may have changed
+        (None: outside the frame)."""
         radius_px = radius_um / self.camera.pixel_size_um
         h, w = frame.shape
         if not (-radius_px <= centre[0] <= w + radius_px and -radius_px <= centre[1] <= h + radius_px):
             return None
-        c = tuple(int(v) for v in np.round(centre * _SUBPIXEL))
         if is_cell:
-            cv2.circle(frame, c, int(radius_px * _SUBPIXEL), self.levels.cell_centre, -1, cv2.LINE_AA,
+            cv2.circle(frame, fixed, int(radius_px * _SUBPIXEL), self.levels.cell_centre, -1, cv2.LINE_AA,
                        _SUBPIXEL_BITS)
-            cv2.circle(frame, c, int(radius_px * _SUBPIXEL), self.levels.cell_ring,
+            cv2.circle(frame, fixed, int(radius_px * _SUBPIXEL), self.levels.cell_ring,
                        max(1, int(radius_px / 4)), cv2.LINE_AA, _SUBPIXEL_BITS)
         else:
             axes = (int(radius_px * _SUBPIXEL), int(radius_px * 0.65 * _SUBPIXEL))
-            cv2.ellipse(frame, c, axes, float(np.degrees(theta_rad - self.camera.rotation_rad)), 0, 360,
+            cv2.ellipse(frame, fixed, axes, float(np.degrees(theta_rad - self.camera.rotation_rad)), 0, 360,
                         self.levels.debris, -1, cv2.LINE_AA, _SUBPIXEL_BITS)
         pad = int(radius_px) + 4
         x, y = int(centre[0]), int(centre[1])
@@ -225,13 +260,28 @@ class BrightfieldRenderer:
     # ---------------------------------------------------------------- frames
     def render_levels(self, axis_um: np.ndarray, scene: Scene) -> np.ndarray:
         """The noiseless uint8 frame before vignetting (radiance levels, 255 saturates)."""
-        return self._render_levels(axis_um, scene)[0]
+        return self._render_levels(axis_um, scene)[0].copy()
 
     def _render_levels(self, axis_um: np.ndarray, scene: Scene
                        ) -> tuple[np.ndarray, list[tuple[int, int, int, int]]]:
-        """:meth:`render_levels`, and the boxes (x0, y0, x1, y1) outside which every pixel
-        is the background's."""
-        frame = self.background(axis_um).copy()
+        """:meth:`render_levels` in the renderer's own buffer (valid until the next call), and
+        the boxes (x0, y0, x1, y1) outside which every pixel is the background's."""
+        background = self.background(axis_um)
+        frame = self._levels
+        if frame is None or self._levels_of is not background:
+            frame = self._levels = background.copy()
+            self._levels_of = background
+        else:  # the background again where the last frame's bodies were: a copy of a few boxes
+            for x0, y0, x1, y1 in self._levels_changed:
+                frame[y0:y1, x0:x1] = background[y0:y1, x0:x1]
+        self._levels = None  # until the bodies are drawn: a failure leaves no stale pixels behind
+        frame, changed = self._draw_bodies(frame, axis_um, scene)
+        self._levels, self._levels_changed = frame, changed
+        return frame, changed
+
+    def _draw_bodies(self, frame: np.ndarray, axis_um: np.ndarray, scene: Scene
+                     ) -> tuple[np.ndarray, list[tuple[int, int, int, int]]]:
+        """Draw and blur the scene's bodies into ``frame`` (the background); the boxes changed."""
         dirty: list[tuple[int, int, int, int]] = []
         damage = scene.oem_damage if scene.oem_damage is not None else np.zeros((len(scene.oem_xy_um), 2))
         for xy, theta, bite in zip(scene.oem_xy_um, scene.oem_theta_rad, damage):
@@ -240,10 +290,12 @@ class BrightfieldRenderer:
         # far outside the field the distortion model would fold an object into the frame
         near = self.camera.near_sensor(free_xy, axis_um)
         centres = self.camera.device_to_pixel(free_xy[near], axis_um)
+        fixed = np.round(centres * _SUBPIXEL).astype(np.int64).tolist()
         drawn = []
-        for centre, theta, radius, cell in zip(centres, scene.free_theta_rad[near],
-                                               scene.free_radius_um[near], scene.free_is_cell[near]):
-            box = self._draw_free(frame, centre, float(theta), float(radius), bool(cell), dirty)
+        for centre, at, theta, radius, cell in zip(centres, fixed, scene.free_theta_rad[near],
+                                                   scene.free_radius_um[near], scene.free_is_cell[near]):
+            box = self._draw_free(frame, centre, tuple(at), float(theta), float(radius), bool(cell),
+                                  dirty)
             if box is not None:
                 drawn.append(box)
         if self.psf_sigma_px <= 0:
@@ -263,7 +315,8 @@ class BrightfieldRenderer:
                        ) -> np.ndarray:
         """:meth:`expose` of :meth:`render_levels`, bit for bit, exposing only the pixels that
         the scene's bodies changed: the background's exposure with each noise frame is kept
-        until the stage moves (exposure is a function of each pixel's level, gain and noise)."""
+        until the stage moves (exposure is a function of each pixel's level, gain and noise),
+        and the changed boxes are exposed by :func:`_expose_boxes` with OpenCV's products."""
         levels, changed = self._render_levels(axis_um, scene)
         noise = int(self._rng.integers(len(self._noise)))
         key = (self._cached_axis, exposure_gain, noise)
@@ -274,9 +327,14 @@ class BrightfieldRenderer:
             base = self._exposed[key] = self._expose_with(self.background(axis_um), exposure_gain,
                                                           noise)
         out = base.copy()
-        for x0, y0, x1, y1 in changed:
-            out[y0:y1, x0:x1] = self._expose_with(levels[y0:y1, x0:x1], exposure_gain, noise,
-                                                  (x0, y0, x1, y1))
+        products = self._products.get(exposure_gain)
+        if products is None:
+            if len(self._products) >= 8:
+                self._products.clear()
+            products = self._products[exposure_gain] = _level_products(exposure_gain)
+        boxes = np.array(changed, np.int64).reshape(-1, 4)
+        _expose_boxes(levels, self._gain, self._noise[noise], boxes, products, self._adu_lut,
+                      self._full_scale, exposure_gain > 1.0, out)
         return out
 
     def render(self, axis_um: np.ndarray, scene: Scene, exposure_gain: float = 1.0,
@@ -303,14 +361,9 @@ class BrightfieldRenderer:
         """Radiance levels (uint8, 255 saturates) to a uint16 frame of the sensor."""
         return self._expose_with(levels, exposure_gain, int(self._rng.integers(len(self._noise))))
 
-    def _expose_with(self, levels: np.ndarray, exposure_gain: float, noise: int,
-                     box: tuple[int, int, int, int] | None = None) -> np.ndarray:
-        """:meth:`expose` with noise frame ``noise``, of the frame or of its ``box``
-        (x0, y0, x1, y1) given ``levels`` of that box."""
+    def _expose_with(self, levels: np.ndarray, exposure_gain: float, noise: int) -> np.ndarray:
+        """:meth:`expose` of a whole frame's ``levels`` with noise frame ``noise``."""
         gain, noise_adu = self._gain, self._noise[noise]
-        if box is not None:
-            x0, y0, x1, y1 = box
-            gain, noise_adu = gain[y0:y1, x0:x1], noise_adu[y0:y1, x0:x1]
         frame = cv2.multiply(levels, gain, scale=exposure_gain / 255.0)
         adu = cv2.LUT(frame, self._adu_lut)  # level -> ADU, less the noise pedestal
         out = cv2.add(adu, noise_adu)

@@ -175,13 +175,16 @@ def test_the_projector_s_derived_constants_are_computed_once_and_cannot_be_chang
             constant[0] = 0.0
 
 
-@pytest.mark.parametrize("exposure_ms", [10.0, 25.0])
-def test_exposing_only_what_the_bodies_changed_gives_the_whole_frames_bits(exposure_ms):
+@pytest.mark.parametrize(("exposure_ms", "bit_depth"), [(10.0, 16), (25.0, 16), (25.0, 12)])
+def test_exposing_only_what_the_bodies_changed_gives_the_whole_frames_bits(exposure_ms, bit_depth):
     """render_exposed keeps the background's exposure per noise frame while the stage stays
     and exposes only the boxes that moving bodies changed: every frame, with OEMs, cells and
     debris moving between them and the stage moving away and back, has the bits of exposing
-    the whole rendered frame (the noise sequence rewound for each)."""
-    rig = SimulatedRig(load_scenario("paper-on-device"), 5, clock_s=lambda: 0.0)
+    the whole rendered frame (the noise sequence rewound for each), and its levels, drawn in
+    the renderer's buffer over the last frame's, are those drawn on the background afresh."""
+    base = load_scenario("paper-on-device")
+    scenario = base.model_copy(update={"optics": base.optics.model_copy(update={"bit_depth": bit_depth})})
+    rig = SimulatedRig(scenario, 5, clock_s=lambda: 0.0)
     rig.camera.warm_up()
     renderer = rig.camera._renderer
     gain = exposure_ms / 10.0  # of the scenario's exposure
@@ -197,6 +200,25 @@ def test_exposing_only_what_the_bodies_changed_gives_the_whole_frames_bits(expos
             scene.free_radius_um = np.full(len(free), 150.0)
         axis = rig.camera._optics.axis_um()
         state = renderer.noise_state
-        whole = renderer.expose(renderer.render_levels(axis, scene), gain)
+        levels = renderer.render_levels(axis, scene)
+        # drawn over the last frame's bodies (their boxes restored): a fresh background's bits
+        fresh = renderer._draw_bodies(renderer.background(axis).copy(), axis, scene)[0]
+        assert np.array_equal(levels, fresh), k
+        whole = renderer.expose(levels, gain)
         renderer.noise_state = state
         assert np.array_equal(renderer.render_exposed(axis, scene, gain), whole), k
+
+
+@pytest.mark.parametrize("exposure_gain", [1.0, 2.5, 0.37, 1.7])
+def test_the_products_table_holds_opencvs_product_of_every_pixel_wherever_it_lies(exposure_gain):
+    """render_exposed looks the level x vignetting products up: each is cv2.multiply's for
+    that pixel in a frame, in crops of any width and offset (SIMD body or scalar tail)."""
+    from physics.render import _level_products
+
+    products = _level_products(exposure_gain)
+    rng = np.random.default_rng(7)
+    levels = rng.integers(0, 256, (64, 301), dtype=np.uint8)
+    gain = rng.integers(0, 256, (64, 301), dtype=np.uint8)
+    for x0, x1 in ((0, 301), (3, 4), (5, 22), (17, 80), (290, 301)):
+        crop = cv2.multiply(levels[:, x0:x1], gain[:, x0:x1], scale=exposure_gain / 255.0)
+        assert np.array_equal(products[levels[:, x0:x1], gain[:, x0:x1]], crop), (x0, x1)

@@ -276,7 +276,11 @@ class OemDetector:
             sx0, sy0, sx1, sy1 = cx - s.search_px, cy - s.search_px, cx + s.search_px + 1, cy + s.search_px + 1
         x0, y0 = max(sx0 - half_k, 0), max(sy0 - half_k, 0)
         x1, y1 = min(sx1 + half_k, w), min(sy1 + half_k, h)
-        crop = np.isin(labels[y0:y1, x0:x1], combo).astype(np.float32)
+        window_labels = labels[y0:y1, x0:x1]
+        member = window_labels == combo[0]
+        for k in combo[1:]:  # (np.isin's set machinery costs more than a few comparisons)
+            member |= window_labels == k
+        crop = member.astype(np.float32)
         wx0, wy0 = max(sx0 - x0, 0), max(sy0 - y0, 0)
         wx1, wy1 = min(sx1 - x0, crop.shape[1]), min(sy1 - y0, crop.shape[0])
         errors = np.full(crop.shape, np.inf, np.float32)
@@ -354,8 +358,10 @@ class OemDetector:
         if bx1 <= bx0 or by1 <= by0:
             return 0.0
         distance = distance[by0:by1, bx0:bx1]
-        yy, xx = np.mgrid[by0:by1, bx0:bx1]
-        rel_x, rel_y = xx + origin[0] - x, yy + origin[1] - y
+        # each pixel's offset from the centre, as a row and a column that broadcast (the
+        # same element-wise arithmetic as over whole grids)
+        rel_x = (np.arange(bx0, bx1) + origin[0] - x)[None, :]
+        rel_y = (np.arange(by0, by1) + origin[1] - y)[:, None]
         r = np.hypot(rel_x, rel_y)
         ring = (r >= self.ring_inner_px) & (r <= self.ring_outer_px)
         if not ring.any():
@@ -364,7 +370,8 @@ class OemDetector:
         peak = scores.max()
         # The aperture: the centroid of the ring's pixels near the distance maximum.
         near_peak = ring & (distance >= 0.8 * peak)
-        return float(np.arctan2(rel_y[near_peak].mean(), rel_x[near_peak].mean()))
+        return float(np.arctan2(np.broadcast_to(rel_y, ring.shape)[near_peak].mean(),
+                                np.broadcast_to(rel_x, ring.shape)[near_peak].mean()))
 
     # ---------------------------------------------------------------- all
     def detect(self, image: np.ndarray) -> list[Detection]:
