@@ -22,6 +22,11 @@ from scenarios.lens import distort_normalised
 from scenarios.rig import ProjectorGeometry
 
 
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
 def rotation(theta_rad: float) -> np.ndarray:
     c, s = np.cos(theta_rad), np.sin(theta_rad)
     return np.array([[c, -s], [s, c]])
@@ -46,15 +51,25 @@ class CameraModel:
     def principal_px(self) -> tuple[float, float]:
         return (self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0
 
-    @property
+    # The arrays below are computed once (the renderer maps every body through them each
+    # frame) and are read-only.
+    @functools.cached_property
     def camera_matrix(self) -> np.ndarray:
         cx, cy = self.principal_px
         f = self.focal_px
-        return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+        return _read_only(np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]]))
 
-    @property
+    @functools.cached_property
     def dist_coeffs(self) -> np.ndarray:
-        return np.array([self.k1, self.k2, self.p1, self.p2, 0.0])
+        return _read_only(np.array([self.k1, self.k2, self.p1, self.p2, 0.0]))
+
+    @functools.cached_property
+    def _rotation(self) -> np.ndarray:
+        return _read_only(rotation(self.rotation_rad))
+
+    @functools.cached_property
+    def _principal(self) -> np.ndarray:
+        return _read_only(np.asarray(self.principal_px))
 
     @property
     def field_um(self) -> tuple[float, float]:
@@ -63,12 +78,12 @@ class CameraModel:
     def device_to_undistorted_px(self, xy_um: np.ndarray, centre_um: np.ndarray) -> np.ndarray:
         """Device points (n, 2) to undistorted pixels with the optical axis at ``centre_um``."""
         rel = (np.asarray(xy_um, float).reshape(-1, 2) - np.asarray(centre_um, float))
-        uv = rel @ rotation(self.rotation_rad) / self.pixel_size_um  # R^T applied to rows
-        return uv + np.asarray(self.principal_px)
+        uv = rel @ self._rotation / self.pixel_size_um  # R^T applied to rows
+        return uv + self._principal
 
     def undistorted_to_device_um(self, uv_px: np.ndarray, centre_um: np.ndarray) -> np.ndarray:
-        rel = (np.asarray(uv_px, float).reshape(-1, 2) - np.asarray(self.principal_px)) * self.pixel_size_um
-        return rel @ rotation(self.rotation_rad).T + np.asarray(centre_um, float)
+        rel = (np.asarray(uv_px, float).reshape(-1, 2) - self._principal) * self.pixel_size_um
+        return rel @ self._rotation.T + np.asarray(centre_um, float)
 
     def distort_px(self, uv_px: np.ndarray) -> np.ndarray:
         """Undistorted to distorted (observed) pixels, by OpenCV's model."""

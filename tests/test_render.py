@@ -175,6 +175,24 @@ def test_the_projector_s_derived_constants_are_computed_once_and_cannot_be_chang
             constant[0] = 0.0
 
 
+def test_the_camera_model_s_matrices_are_computed_once_and_cannot_be_changed():
+    """The renderer maps every body through them each frame: kept, so read-only."""
+    from physics.optics import CameraModel, rotation
+
+    camera = CameraModel(1.65, 0.03, 2048, 2048, k1=-0.01, k2=0.002, p1=1e-4, p2=-2e-4)
+    assert camera.camera_matrix is camera.camera_matrix
+    assert np.array_equal(camera.camera_matrix, [[2048.0, 0.0, 1023.5], [0.0, 2048.0, 1023.5],
+                                                 [0.0, 0.0, 1.0]])
+    assert np.array_equal(camera.dist_coeffs, [-0.01, 0.002, 1e-4, -2e-4, 0.0])
+    xy = np.array([[10.0, -20.0], [300.0, 40.0]])
+    axis = np.array([5.0, 7.0])
+    expected = (xy - axis) @ rotation(0.03) / 1.65 + np.array([1023.5, 1023.5])
+    assert np.array_equal(camera.device_to_undistorted_px(xy, axis), expected)
+    for constant in (camera.camera_matrix, camera.dist_coeffs):
+        with pytest.raises(ValueError, match="read-only"):
+            constant[0] = 0.0
+
+
 @pytest.mark.parametrize(("exposure_ms", "bit_depth"), [(10.0, 16), (25.0, 16), (25.0, 12)])
 def test_exposing_only_what_the_bodies_changed_gives_the_whole_frames_bits(exposure_ms, bit_depth):
     """render_exposed keeps the background's exposure per noise frame while the stage stays
