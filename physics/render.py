@@ -9,10 +9,12 @@ overexposes nearby pixels. Virtual objects (targets, virtual obstacles) are
 not drawn.
 
 Speed: the device background at a stage position (texture sampled through
-the undistortion grid, PSF blur, vignetting) is cached until the stage moves;
-a frame copies it, draws the moving bodies directly in distorted pixel
-coordinates, blurs only their neighbourhoods, and adds noise from a
-pre-generated bank of shot-plus-read noise frames.
+the undistortion grid, PSF blur, vignetting) is cached until the stage moves,
+and so is its exposure with each frame of a pre-generated bank of
+shot-plus-read noise; a frame restores the background where the last frame's
+bodies were, draws the moving bodies directly in distorted pixel coordinates,
+blurs only their neighbourhoods, and exposes only the boxes that they changed,
+in one compiled pass with OpenCV's own products.
 """
 
 from __future__ import annotations
