@@ -19,6 +19,7 @@ in one compiled pass with OpenCV's own products.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -118,7 +119,11 @@ def _expose_boxes(levels: np.ndarray, gain: np.ndarray, noise_adu: np.ndarray, b
 
 
 class BrightfieldRenderer:
-    """Renders uint16 frames of ``camera.width_px`` x ``camera.height_px``."""
+    """Renders uint16 frames of ``camera.width_px`` x ``camera.height_px``.
+
+    One frame at a time: the levels buffer, the caches and the noise sequence are shared,
+    so the rendering methods hold the renderer's lock (a wall-clock run may grab frames on
+    a worker thread while another thread takes one)."""
 
     def __init__(self, device: DeviceMap, camera: CameraModel, oem: CogwheelGeometry,
                  rng: np.random.Generator, *, vignetting: float, psf_sigma_px: float,
@@ -160,6 +165,7 @@ class BrightfieldRenderer:
         self._levels: np.ndarray | None = None
         self._levels_of: np.ndarray | None = None
         self._levels_changed: list[tuple[int, int, int, int]] = []
+        self._lock = threading.RLock()
         self._body_um = oem.outer_outline_um()
         self._chamber_um = oem.chamber_outline_um()
         self._aperture_um = oem.aperture_outline_um()
@@ -262,7 +268,8 @@ class BrightfieldRenderer:
     # ---------------------------------------------------------------- frames
     def render_levels(self, axis_um: np.ndarray, scene: Scene) -> np.ndarray:
         """The noiseless uint8 frame before vignetting (radiance levels, 255 saturates)."""
-        return self._render_levels(axis_um, scene)[0].copy()
+        with self._lock:
+            return self._render_levels(axis_um, scene)[0].copy()
 
     def _render_levels(self, axis_um: np.ndarray, scene: Scene
                        ) -> tuple[np.ndarray, list[tuple[int, int, int, int]]]:
@@ -319,6 +326,11 @@ class BrightfieldRenderer:
         the scene's bodies changed: the background's exposure with each noise frame is kept
         until the stage moves (exposure is a function of each pixel's level, gain and noise),
         and the changed boxes are exposed by :func:`_expose_boxes` with OpenCV's products."""
+        with self._lock:
+            return self._render_exposed(axis_um, scene, exposure_gain)
+
+    def _render_exposed(self, axis_um: np.ndarray, scene: Scene, exposure_gain: float
+                        ) -> np.ndarray:
         levels, changed = self._render_levels(axis_um, scene)
         noise = int(self._rng.integers(len(self._noise)))
         key = (self._cached_axis, exposure_gain, noise)
@@ -346,9 +358,11 @@ class BrightfieldRenderer:
         ``light`` (uint8 levels, optional) is projected light that reaches the camera
         (the calibration filter in); it adds to the scene's radiance.
         """
-        if light is None:
-            return self.render_exposed(axis_um, scene, exposure_gain)
-        return self.expose(cv2.add(self.render_levels(axis_um, scene), light), exposure_gain)
+        with self._lock:
+            if light is None:
+                return self._render_exposed(axis_um, scene, exposure_gain)
+            return self.expose(cv2.add(self._render_levels(axis_um, scene)[0], light),
+                               exposure_gain)
 
     @property
     def noise_state(self) -> Mapping[str, Any]:
@@ -361,7 +375,8 @@ class BrightfieldRenderer:
 
     def expose(self, levels: np.ndarray, exposure_gain: float = 1.0) -> np.ndarray:
         """Radiance levels (uint8, 255 saturates) to a uint16 frame of the sensor."""
-        return self._expose_with(levels, exposure_gain, int(self._rng.integers(len(self._noise))))
+        with self._lock:
+            return self._expose_with(levels, exposure_gain, int(self._rng.integers(len(self._noise))))
 
     def _expose_with(self, levels: np.ndarray, exposure_gain: float, noise: int) -> np.ndarray:
         """:meth:`expose` of a whole frame's ``levels`` with noise frame ``noise``."""
