@@ -19,12 +19,7 @@ import cv2
 import numpy as np
 
 from scenarios.lens import distort_normalised
-from scenarios.rig import ProjectorGeometry
-
-
-def _read_only(array: np.ndarray) -> np.ndarray:
-    array.setflags(write=False)
-    return array
+from scenarios.rig import ProjectorGeometry, read_only
 
 
 def rotation(theta_rad: float) -> np.ndarray:
@@ -57,19 +52,19 @@ class CameraModel:
     def camera_matrix(self) -> np.ndarray:
         cx, cy = self.principal_px
         f = self.focal_px
-        return _read_only(np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]]))
+        return read_only(np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]]))
 
     @functools.cached_property
     def dist_coeffs(self) -> np.ndarray:
-        return _read_only(np.array([self.k1, self.k2, self.p1, self.p2, 0.0]))
+        return read_only(np.array([self.k1, self.k2, self.p1, self.p2, 0.0]))
 
     @functools.cached_property
     def _rotation(self) -> np.ndarray:
-        return _read_only(rotation(self.rotation_rad))
+        return read_only(rotation(self.rotation_rad))
 
     @functools.cached_property
     def _principal(self) -> np.ndarray:
-        return _read_only(np.asarray(self.principal_px))
+        return read_only(np.asarray(self.principal_px))
 
     @property
     def field_um(self) -> tuple[float, float]:

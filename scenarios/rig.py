@@ -58,7 +58,8 @@ def _undistort(undone: np.ndarray, half_x: float, half_y: float, k1: float, step
     return out
 
 
-def _read_only(array: np.ndarray) -> np.ndarray:
+def read_only(array: np.ndarray) -> np.ndarray:
+    """``array``, made read-only (a derived constant kept by a frozen model)."""
     array.setflags(write=False)
     return array
 
@@ -81,17 +82,17 @@ class ProjectorGeometry:
     # every pattern show, 500 times a simulated second); the arrays are read-only.
     @cached_property
     def um_per_px(self) -> np.ndarray:
-        return _read_only(np.array([self.field_um[0] / self.resolution_px[0],
+        return read_only(np.array([self.field_um[0] / self.resolution_px[0],
                                     self.field_um[1] / self.resolution_px[1]]))
 
     @cached_property
     def centre_px(self) -> np.ndarray:
-        return _read_only((np.array(self.resolution_px, float) - 1.0) / 2.0)
+        return read_only((np.array(self.resolution_px, float) - 1.0) / 2.0)
 
     @cached_property
     def linear(self) -> np.ndarray:
         """The 2 x 2 map after the distortion: rotation @ (scale and shear)."""
-        return _read_only(_rotation(self.rotation_rad) @ np.array([[self.scale[0], self.shear],
+        return read_only(_rotation(self.rotation_rad) @ np.array([[self.scale[0], self.shear],
                                                                    [0.0, self.scale[1]]]))
 
     @cached_property
