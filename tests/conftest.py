@@ -26,14 +26,23 @@ settings.register_profile("reproducible", derandomize=True)
 settings.register_profile("explore", derandomize=False)
 settings.load_profile("reproducible")
 
+from tests import forked_cli
 from twin.registry import Movers
 from twin.steering import kinematics_step
 
 
-def oemtwin(*args, timeout=900, **kwargs):
-    """``python -m twin.cli ARGS`` in a process of its own (text output captured, not checked)."""
-    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True,
-                          text=True, timeout=timeout, check=False, **kwargs)
+def oemtwin(*args, timeout=900, cwd=None, env=None, fresh=False):
+    """``oemtwin ARGS`` in a process of its own (text output captured, not checked).
+
+    The process is forked from the suite's warm fork server (``tests/forked_cli.py``: it
+    saves the 1.5 s of an interpreter's start and imports), or is a fresh interpreter
+    (``python -m twin.cli``) where a fork would differ: ``fresh=True``, or another
+    environment than the suite's."""
+    if fresh or forked_cli.needs_fresh_interpreter(env):
+        return subprocess.run([sys.executable, "-m", "twin.cli", *map(str, args)],
+                              capture_output=True, text=True, timeout=timeout, check=False,
+                              cwd=cwd, env=env)
+    return forked_cli.run(list(args), timeout, cwd=cwd)
 
 
 def python(code, *args, timeout=300):

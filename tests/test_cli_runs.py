@@ -201,3 +201,24 @@ def test_a_run_loads_scipy_stats_only_for_tables():
     assert before == "False" and loaded == "True"
     half = stats.t.ppf(0.975, 2) / 3**0.5  # Student's t, 2 degrees of freedom; sd 1
     assert (float(low), float(high)) == (2 - half, 2 + half)
+
+
+def test_a_command_forked_by_the_suite_answers_as_a_fresh_interpreter_does(tmp_path):
+    """The suite forks its commands from a warm server (tests/forked_cli.py): the same status,
+    stdout, stderr and record bytes as ``python -m twin.cli``, for a run and for bad input."""
+    answers = {}
+    for fresh in (False, True):
+        out = tmp_path / f"fresh-{fresh}"
+        run = oemtwin("run", "smoke", "--time-limit-s", "3", "--out", out, fresh=fresh)
+        bad = oemtwin("run", "smoke", "--set", "oems.count=zero", "--out", tmp_path / "x",
+                      fresh=fresh)
+        crash = oemtwin("run", "smoke", "--planner", "tests.raising_planner:Raises", "--out",
+                        tmp_path / f"crash-{fresh}", "--quiet", fresh=fresh)
+        files = {p.name: p.read_bytes() for p in sorted(out.iterdir()) if p.name != "timing.json"}
+        answers[fresh] = (run.returncode, run.stdout, bad.returncode, bad.stderr,
+                          crash.returncode, crash.stderr.splitlines()[-1:], files)
+    assert answers[False][0] == 0 and answers[False][2] == 2
+    assert "Traceback" not in answers[False][3] and answers[False][3].count("\n") == 1
+    assert answers[False][4] not in (0, 2)
+    assert answers[False] == answers[True]
+    assert not (tmp_path / "x").exists()

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import scenario_file
+from tests.conftest import oemtwin, scenario_file
 from twin.interlock import EXIT_FAULT, EXIT_SIGINT
 
 # Loose lag bounds in these tests: on a loaded CI machine a lag trip could pre-empt the fault
@@ -24,9 +24,8 @@ LOOSE = "\n[realtime]\nmax_lag_periods = 500.0\ndevice_timeout_s = 0.3\n"
 
 def run_realtime(scenario: Path, out: Path, limit_s: float, timeout: float = 300
                  ) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "twin.cli", "run", str(scenario), "--realtime",
-                           "--time-limit-s", str(limit_s), "--out", str(out), "--quiet"],
-                          capture_output=True, text=True, timeout=timeout, check=False)
+    return oemtwin("run", scenario, "--realtime", "--time-limit-s", limit_s, "--out", out, "--quiet",
+                   timeout=timeout)
 
 
 def read_run(out: Path) -> tuple[dict, list[dict]]:
@@ -134,9 +133,8 @@ def test_faults_in_simulated_time_trip_deterministically(tmp_path, kind):
     outs = []
     for name in ("a", "b"):
         out = tmp_path / name
-        result = subprocess.run([sys.executable, "-m", "twin.cli", "run", str(scenario),
-                                 "--time-limit-s", "60", "--out", str(out), "--quiet"],
-                                capture_output=True, text=True, timeout=600, check=False)
+        result = oemtwin("run", scenario, "--time-limit-s", "60", "--out", out, "--quiet",
+                         timeout=600)
         assert result.returncode == EXIT_FAULT, result.stderr
         outs.append(out)
     record, events = read_run(outs[0])

@@ -5,7 +5,6 @@ own output (processes that loaded the C++ DemoCamera were seen to abort at exit)
 from __future__ import annotations
 
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from hardware.interfaces import DeviceError
 from hardware.rig import open_rig
 from hardware.rig_file import load_rig_file
 from scenarios import load_scenario
+from tests.conftest import oemtwin
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -109,8 +109,7 @@ def test_a_stopped_camera_sequence_is_a_device_error(tmp_path: Path) -> None:
 
 
 def _check_rig_subprocess(rig: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "twin.cli", "check-rig", str(rig)], check=False,
-                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    return oemtwin("check-rig", rig, timeout=300, cwd=ROOT)
 
 
 def test_micromanagers_demo_devices_pass_check_rig() -> None:
@@ -137,10 +136,8 @@ def test_the_visa_backend_passes_check_rig_over_pyvisa_sim(rig: str) -> None:
 
 
 def test_calibration_steps_need_an_operator_on_a_real_rig(tmp_path: Path) -> None:
-    done = subprocess.run([sys.executable, "-m", "twin.cli", "calibrate", "--rig",
-                           str(ROOT / "rigs" / "mm-demo.toml"), "--out", str(tmp_path / "c.json")],
-                          check=False, capture_output=True, text=True, timeout=300, cwd=ROOT,
-                          stdin=subprocess.DEVNULL)
+    done = oemtwin("calibrate", "--rig", ROOT / "rigs" / "mm-demo.toml", "--out", tmp_path / "c.json",
+                   timeout=300, cwd=ROOT)  # stdin: /dev/null, so that no operator answers
     assert done.returncode == 2, done.stderr
     last = done.stderr.strip().splitlines()[-1]
     assert "put the dot-grid calibration target under the objective: no operator answered" in last
@@ -184,10 +181,9 @@ def test_a_camera_sequence_that_stops_mid_run_trips_the_interlock(tmp_path: Path
 
 
 def test_a_camera_of_another_size_than_the_scenarios_is_refused_before_the_run(tmp_path: Path) -> None:
-    done = subprocess.run([sys.executable, "-m", "twin.cli", "run", "smoke", "--rig",
-                           str(ROOT / "rigs" / "mm-demo.toml"), "--realtime", "--perception", "vision",
-                           "--out", str(tmp_path / "run"), "--quiet"],
-                          check=False, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    done = oemtwin("run", "smoke", "--rig", ROOT / "rigs" / "mm-demo.toml", "--realtime",
+                   "--perception", "vision", "--out", tmp_path / "run", "--quiet", timeout=300,
+                   cwd=ROOT)
     assert done.returncode == 2
     assert "the camera gives 512 x 512 px frames, but scenario 'smoke' has a 2048 x 2048 px camera" \
         in done.stderr.strip().splitlines()[-1]

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from hardware.rig_file import RigFileError, load_rig_file
+from tests.conftest import oemtwin
 
 RIGS = Path(__file__).resolve().parent.parent / "rigs"
 
@@ -48,8 +47,7 @@ def test_a_bad_rig_file_is_one_line_naming_what_is_wrong(tmp_path: Path, text: s
 
 def test_check_rig_on_a_bad_rig_file_exits_2_with_one_line_and_opens_nothing(tmp_path: Path) -> None:
     path = _write(tmp_path, 'name = "x"\nscenario = "smoke"\n[field]\namplitude_vpp = 40.0\n')
-    done = subprocess.run([sys.executable, "-m", "twin.cli", "check-rig", str(path)],
-                          check=False, capture_output=True, text=True, timeout=120)
+    done = oemtwin("check-rig", path, timeout=120)
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr
     assert done.stdout == ""  # no device table: nothing was opened

@@ -1,7 +1,5 @@
 """Scenario files: typed, frozen, unknown keys refused, one-line errors with status 2."""
 
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
@@ -9,6 +7,7 @@ import pydantic
 import pytest
 
 from scenarios import ScenarioError, load_scenario, parse_scenario
+from tests.conftest import oemtwin
 
 SMOKE = Path(__file__).resolve().parents[1] / "scenarios" / "smoke.toml"
 
@@ -59,8 +58,7 @@ def test_bad_values_name_the_field(edit, expected):
 
 
 def run_cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=120, check=False)
+    return oemtwin(*args, cwd=cwd, timeout=120)
 
 
 @pytest.mark.parametrize(
