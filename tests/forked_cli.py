@@ -28,19 +28,25 @@ import traceback
 from pathlib import Path
 
 import twin.cli
+import twin.run  # as the server's preload does: its imports set variables (below)
 import twin.sweep_worker  # it sets the fork server's preload list: extended below
 
 _FORK_SERVER = multiprocessing.get_context("forkserver")
 _FORK_SERVER.set_forkserver_preload(["twin.fork_server_preload", "twin.sweep_worker",
                                      "tests.forked_cli"])
-_PER_TEST = "PYTEST_CURRENT_TEST"  # pytest's name of the running test: no command reads it
+# Read only when used, so a forked command takes them over from its caller: pytest's name
+# of the running test, and the search path (pymmcore-plus adds Micro-Manager's folder to it).
+_READ_WHEN_USED = ("PYTEST_CURRENT_TEST", "PATH")
 
 
 def _environment(env: dict[str, str] | os._Environ[str]) -> dict[str, str]:
-    return {name: value for name, value in env.items() if name != _PER_TEST}
+    return {name: value for name, value in env.items() if name not in _READ_WHEN_USED}
 
 
-_ENVIRONMENT_AT_IMPORT = _environment(os.environ)  # the fork server starts with this one
+# The environment that the fork server has once its preload is imported: the same imports
+# here first, since some set variables (OpenCV LD_LIBRARY_PATH, threadpoolctl
+# KMP_DUPLICATE_LIB_OK), and a later comparison would otherwise send every command fresh.
+_ENVIRONMENT_AT_IMPORT = _environment(os.environ)
 
 
 def needs_fresh_interpreter(env: dict[str, str] | None) -> bool:
@@ -48,8 +54,11 @@ def needs_fresh_interpreter(env: dict[str, str] | None) -> bool:
     return _environment(os.environ if env is None else env) != _ENVIRONMENT_AT_IMPORT
 
 
-def _child(args: list[str], cwd: str | None, stdout_path: str, stderr_path: str) -> None:
+def _child(args: list[str], cwd: str | None, stdout_path: str, stderr_path: str,
+           environment: dict[str, str]) -> None:
     """The command's body in the forked process: its exit status is the process's."""
+    os.environ.clear()
+    os.environ.update(environment)
     for path, stream in ((stdout_path, 1), (stderr_path, 2)):
         descriptor = os.open(path, os.O_WRONLY | os.O_APPEND)
         os.dup2(descriptor, stream)
@@ -83,7 +92,7 @@ def run(args: list[str], timeout: float, cwd: str | os.PathLike[str] | None = No
         stderr_path.touch()
         process = _FORK_SERVER.Process(target=_child, name="oemtwin-cli", args=(
             [str(a) for a in args], None if cwd is None else str(cwd), str(stdout_path),
-            str(stderr_path)))
+            str(stderr_path), dict(os.environ)))
         process.start()
         process.join(timeout)
         if process.exitcode is None:
