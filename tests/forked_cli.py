@@ -1,11 +1,11 @@
 """``oemtwin ARGS`` in a process of its own, forked from a warm fork server (the suite's).
 
-A fresh interpreter pays about 1.5 s before the command does anything: the interpreter's
+A fresh interpreter pays 1.3 to 2.5 s before the command does anything: the interpreter's
 start, the imports (OpenCV, scipy, OMPL, OR-Tools, numba) and numba's loading of the
-compiled kernels from its cache. The suite starts well over a hundred commands, so that
-was a third of its CPU time. Here each command still runs in a process of its own, as a
-user's does (its own OMPL generator, module state, signal handlers, exit status, stdout
-and stderr), but forked from a server that has imported all of that once and run nothing
+compiled kernels from its cache. The suite starts well over a hundred commands: forking
+them saves about a sixth of its CPU time. Each command still runs in a process of its own,
+as a user's does (its own OMPL generator, module state, signal handlers, exit status,
+stdout and stderr), but forked from a server that has imported all of that once and run nothing
 (``multiprocessing``'s forkserver, the one that sweeps use: ``twin.sweep_worker``); a
 forked run's records are a fresh interpreter's bytes (tests/test_sweeps.py).
 
