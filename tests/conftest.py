@@ -35,7 +35,7 @@ def oemtwin(*args, timeout=900, cwd=None, env=None, fresh=False):
     """``oemtwin ARGS`` in a process of its own (text output captured, not checked).
 
     The process is forked from the suite's warm fork server (``tests/forked_cli.py``: it
-    saves the 1.5 s of an interpreter's start and imports), or is a fresh interpreter
+    saves the 1.3 to 2.5 s of an interpreter's start and imports), or is a fresh interpreter
     (``python -m twin.cli``) where a fork would differ: ``fresh=True``, or another
     environment than the suite's."""
     if fresh or forked_cli.needs_fresh_interpreter(env):

@@ -32,8 +32,7 @@ import twin.run  # as the server's preload does: its imports set variables (belo
 import twin.sweep_worker  # it sets the fork server's preload list: extended below
 
 _FORK_SERVER = multiprocessing.get_context("forkserver")
-_FORK_SERVER.set_forkserver_preload(["twin.fork_server_preload", "twin.sweep_worker",
-                                     "tests.forked_cli"])
+_FORK_SERVER.set_forkserver_preload([*twin.sweep_worker.FORK_SERVER_PRELOAD, "tests.forked_cli"])
 # Read only when used, so a forked command takes them over from its caller: pytest's name
 # of the running test, and the search path (pymmcore-plus adds Micro-Manager's folder to it).
 _READ_WHEN_USED = ("PYTEST_CURRENT_TEST", "PATH")
@@ -86,19 +85,20 @@ def run(args: list[str], timeout: float, cwd: str | os.PathLike[str] | None = No
     """``oemtwin ARGS`` forked from the warm server, as ``subprocess.run(..., text=True,
     capture_output=True)`` would report it; raises subprocess.TimeoutExpired (after killing
     the process) when it runs longer than ``timeout`` seconds."""
+    words = [str(a) for a in args]
     with tempfile.TemporaryDirectory(prefix="oemtwin-cli-") as temporary:
         stdout_path, stderr_path = Path(temporary) / "stdout", Path(temporary) / "stderr"
         stdout_path.touch()
         stderr_path.touch()
         process = _FORK_SERVER.Process(target=_child, name="oemtwin-cli", args=(
-            [str(a) for a in args], None if cwd is None else str(cwd), str(stdout_path),
+            words, None if cwd is None else str(cwd), str(stdout_path),
             str(stderr_path), dict(os.environ)))
         process.start()
         process.join(timeout)
         if process.exitcode is None:
             process.kill()
             process.join()
-            raise subprocess.TimeoutExpired(["oemtwin", *map(str, args)], timeout,
+            raise subprocess.TimeoutExpired(["oemtwin", *words], timeout,
                                             stdout_path.read_text(), stderr_path.read_text())
-        return subprocess.CompletedProcess(["oemtwin", *map(str, args)], process.exitcode,
+        return subprocess.CompletedProcess(["oemtwin", *words], process.exitcode,
                                            stdout_path.read_text(), stderr_path.read_text())

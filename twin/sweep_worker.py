@@ -42,8 +42,9 @@ _CHILD = "import sys; from twin.sweep_worker import main; sys.exit(main())"
 _live: set[subprocess.Popen[bytes] | multiprocessing.process.BaseProcess] = set()  # for kill_running
 _LAST_WORDS_LINES = 20
 # The fork server imports these once (it runs nothing); each run is forked from it.
+FORK_SERVER_PRELOAD = ("twin.fork_server_preload", "twin.sweep_worker")
 _FORK_SERVER = multiprocessing.get_context("forkserver")
-_FORK_SERVER.set_forkserver_preload(["twin.fork_server_preload", "twin.sweep_worker"])
+_FORK_SERVER.set_forkserver_preload(list(FORK_SERVER_PRELOAD))
 _live_lock = threading.Lock()
 
 
