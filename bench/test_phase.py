@@ -5,7 +5,7 @@
 Runs ``python -m pytest -v --durations=0`` (the README's test command, two xdist workers)
 and prints its wall and CPU time, how long each worker was busy (the sum of its tests'
 setup, call and teardown in the order it ran them: a worker far below the wall waited
-for the other), and the longest tests. Extra arguments go to pytest (a file, ``-k``).
+for the other), the longest tests and the files that take longest. Extra arguments go to pytest (a file, ``-k``).
 To compare commits, run it in a checkout of each, one after the other.
 
 The CPU time is the machine's (``/proc/stat``: every process, this one's or not, so run it
@@ -67,6 +67,12 @@ def main() -> int:
     print("longest tests (setup + call + teardown, s):")
     for test, spent in sorted(seconds.items(), key=lambda item: -item[1])[:12]:
         print(f"  {spent:7.1f}  {test}")
+    by_file: dict[str, float] = collections.defaultdict(float)
+    for test, spent in seconds.items():
+        by_file[test.split("::")[0]] += spent
+    print("test files by time (s):")
+    for path, spent in sorted(by_file.items(), key=lambda item: -item[1])[:15]:
+        print(f"  {spent:7.1f}  {path}")
     return run.returncode
 
 

@@ -45,6 +45,20 @@ def oemtwin(*args, timeout=900, cwd=None, env=None, fresh=False):
     return forked_cli.run(list(args), timeout, cwd=cwd)
 
 
+MEASURED_RIG_SEED = 11  # not looked at while building the calibration
+
+
+@pytest.fixture(scope="session")
+def measured_rig(tmp_path_factory):
+    """``oemtwin calibrate paper-on-device --seed 11``: (the command's result, the path of its
+    calibration.json; rig_truth.json lies beside it). One measured rig for the tests that need
+    one (a calibration is 11 to 14 s of CPU), on one xdist worker
+    (:func:`pytest_collection_modifyitems`); its files are not to be changed."""
+    path = tmp_path_factory.mktemp("measured-rig") / "calibration.json"
+    result = oemtwin("calibrate", "paper-on-device", "--seed", MEASURED_RIG_SEED, "--out", path)
+    return result, path
+
+
 def python(code, *args, timeout=300):
     """``python -c CODE ARGS`` in a fresh interpreter (text output captured, not checked)."""
     return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
@@ -52,10 +66,10 @@ def python(code, *args, timeout=300):
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Tests that share a module-scoped fixture of this suite run on one xdist worker (so that it
-    is built once); every other test may run on either (``--dist loadgroup``), which keeps both
-    workers busy to the end instead of waiting for the longest file. Tests joined through any
-    shared fixture form one group."""
+    """Tests that share a module- or session-scoped fixture of this suite run on one xdist
+    worker (so that it is built once); every other test may run on either (``--dist
+    loadgroup``), which keeps both workers busy to the end instead of waiting for the longest
+    file. Tests joined through any shared fixture form one group."""
     group_of: dict[str, str] = {}  # fixture -> a fixture of its group (union-find)
 
     def root(name: str) -> str:
@@ -67,9 +81,10 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
         shared = [] if info is None else sorted(
-            f"{item.module.__name__}.{name}" for name in item.fixturenames
+            f"{item.module.__name__ if defs[-1].scope == 'module' else 'session'}.{name}"
+            for name in item.fixturenames
             if (defs := info.name2fixturedefs.get(name))
-            and defs[-1].scope == "module" and defs[-1].baseid.startswith("tests"))
+            and defs[-1].scope in ("module", "session") and defs[-1].baseid.startswith("tests"))
         for name in shared:
             group_of.setdefault(name, name)
         for name in shared[1:]:

@@ -14,19 +14,26 @@ from hardware.conformance import check_devices
 from hardware.simulated import SimulatedRig
 from scenarios import load_scenario
 from scenarios.rig import ProjectorGeometry, RigParameters, has_ranges
+from tests.conftest import MEASURED_RIG_SEED
 from twin.calibration.accuracy import calibration_errors
 from twin.calibration.camera import CalibrationError, calibrate_camera
 from twin.calibration.file import CalibrationFileError, read_calibration, to_loop_calibration
 from twin.calibration.projector import ProjectorMapping
 from twin.calibration.simulated import calibrate_simulated
 
-SEEDS = (11, 12)  # not looked at while building the calibration
+SEEDS = (MEASURED_RIG_SEED, 12)  # not looked at while building the calibration
 
 
 @pytest.fixture(scope="module")
-def calibrated() -> dict[int, tuple[dict, dict]]:
+def calibrated(measured_rig) -> dict[int, tuple[dict, dict]]:
+    """(calibration, rig truth) of paper-on-device's rig of each seed: the suite's measured rig
+    as ``oemtwin calibrate`` wrote it, the other measured here."""
+    result, path = measured_rig
+    assert result.returncode == 0, result.stderr
+    written = (json.loads(path.read_text()), json.loads((path.parent / "rig_truth.json").read_text()))
     scenario = load_scenario("paper-on-device")
-    return {seed: calibrate_simulated(scenario, seed) for seed in SEEDS}
+    return {seed: written if seed == MEASURED_RIG_SEED else calibrate_simulated(scenario, seed)
+            for seed in SEEDS}
 
 
 def test_paper_on_device_draws_each_rig_from_its_ranges():

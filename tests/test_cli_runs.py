@@ -2,7 +2,7 @@
 
 import json
 
-from tests.conftest import oemtwin, python
+from tests.conftest import MEASURED_RIG_SEED, oemtwin, python
 
 
 def test_sweep_writes_runs_and_table_one(tmp_path):
@@ -78,9 +78,9 @@ def test_snap_and_dataset_refuse_bad_options_with_one_line(tmp_path):
     assert not any(tmp_path.iterdir())  # nothing written
 
 
-def test_calibrate_writes_the_calibration_and_the_rig_truth_and_detect_uses_it(tmp_path):
-    calibration = tmp_path / "rig" / "calibration.json"
-    result = oemtwin("calibrate", "paper-on-device", "--seed", "2", "--out", str(calibration))
+def test_calibrate_writes_the_calibration_and_the_rig_truth_and_detect_uses_it(tmp_path,
+                                                                               measured_rig):
+    result, calibration = measured_rig  # oemtwin calibrate paper-on-device --seed 11
     assert result.returncode == 0, result.stderr
     content = json.loads(calibration.read_text())
     truth = json.loads((calibration.parent / "rig_truth.json").read_text())
@@ -94,7 +94,8 @@ def test_calibrate_writes_the_calibration_and_the_rig_truth_and_detect_uses_it(t
     assert abs(errors["pixel_size_error_pct"]) <= 0.2 and errors["projector_rms_px"] <= 0.5
     # The rig's pixel size is drawn from 1.5-1.8 um: the detector needs the measured one.
     out = tmp_path / "snap"
-    assert oemtwin("snap", "paper-on-device", "--seed", "2", "--out", str(out)).returncode == 0
+    assert oemtwin("snap", "paper-on-device", "--seed", MEASURED_RIG_SEED, "--out",
+                   str(out)).returncode == 0
     result = oemtwin("detect", str(out / "frame.tif"), "--scenario", "paper-on-device",
                      "--calibration", str(calibration))
     assert result.returncode == 0, result.stderr
@@ -105,7 +106,7 @@ def test_calibrate_writes_the_calibration_and_the_rig_truth_and_detect_uses_it(t
     for t in truth:
         nearest = min(((f["x_px"] - t["x_px"]) ** 2 + (f["y_px"] - t["y_px"]) ** 2) ** 0.5 for f in found)
         assert nearest <= 2.0
-    # This calibration describes seed 2's rig: a run of seed 3 refuses it, with one line.
+    # This calibration describes seed 11's rig: a run of seed 3 refuses it, with one line.
     refused = oemtwin("run", "paper-on-device", "--seed", "3", "--calibration", str(calibration),
                       "--out", str(tmp_path / "run3"), "--quiet")
     assert refused.returncode == 2 and "another rig" in refused.stderr

@@ -99,13 +99,18 @@ def test_dep_physics_runs_are_byte_identical_across_processes_and_thread_counts(
 @pytest.fixture(scope="module")
 def snapshots(tmp_path_factory):
     """`oemtwin snap paper-on-device --seed 1 --time 10` in two processes of other hash seeds and
-    thread counts."""
+    thread counts, the loop given the rig's true calibration: that a measured calibration is
+    the same in any process is the DEP test's above (calibration.json compared), and two
+    measurements more would double these snaps' time for no other code."""
+    from tests.conftest import scenario_file
+
     base = tmp_path_factory.mktemp("snaps")
+    scenario = scenario_file(base, "paper-on-device", "", calibration='"truth"')
     results = []
     for name, hash_seed, threads in (("a", "3", TWO_THREADS), ("b", "77", ONE_THREAD)):
         env = {**os.environ, "PYTHONHASHSEED": hash_seed, **threads}
         results.append(subprocess.run(
-            [sys.executable, "-m", "twin.cli", "snap", "paper-on-device", "--seed", "1", "--time",
+            [sys.executable, "-m", "twin.cli", "snap", str(scenario), "--seed", "1", "--time",
              "10", "--out", str(base / name)], capture_output=True, text=True, env=env, timeout=600,
             check=False))
     return base / "a", base / "b", results

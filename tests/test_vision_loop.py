@@ -8,15 +8,20 @@ import numpy as np
 import pytest
 
 from scenarios import load_scenario
+from tests.conftest import MEASURED_RIG_SEED
 from twin.run import assemble, run_scenario
 
 
 @pytest.fixture(scope="module")
-def vision_run():
-    """paper-on-device seed 2 with vision: what the loop holds after 5 s (the survey), then the
-    run's record at 60 s (one run, looked at on the way)."""
-    scenario = load_scenario("paper-on-device").model_copy(update={"perception": "vision"})
-    parts = assemble(scenario, 2)
+def vision_run(measured_rig):
+    """paper-on-device seed 11 with vision: what the loop holds after 5 s (the survey), then the
+    run's record at 60 s (one run, looked at on the way). The loop takes the suite's measured
+    rig (`oemtwin calibrate`'s file) for the calibration that the run would measure first."""
+    result, calibration = measured_rig
+    assert result.returncode == 0, result.stderr
+    scenario = load_scenario("paper-on-device").model_copy(
+        update={"perception": "vision", "calibration": str(calibration)})
+    parts = assemble(scenario, MEASURED_RIG_SEED)
     scheduler, rig, controller, _, _ = parts
     assert rig is not None
     scheduler.run(5.0)
@@ -27,7 +32,7 @@ def vision_run():
               "device_obstacles": rig.device.obstacles.copy(),
               "device_resolution_um": rig.device.resolution_um,
               "tracked": len(controller.state.oem_xy), "oems": scenario.oems.count}
-    record = run_scenario(scenario, 2, time_limit_s=60.0, assembled=parts)
+    record = run_scenario(scenario, MEASURED_RIG_SEED, time_limit_s=60.0, assembled=parts)
     del parts, scheduler, rig, controller
     gc.collect()
     return survey, record
