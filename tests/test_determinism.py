@@ -13,15 +13,18 @@ FILES = ("result.json", "events.jsonl", "trajectories.csv")
 
 
 def run(out: Path, seed: int, hash_seed: str) -> subprocess.CompletedProcess:
+    """``oemtwin run smoke --seed SEED`` in a fresh interpreter of this hash seed."""
     env = {**os.environ, "PYTHONHASHSEED": hash_seed}
     return subprocess.run(
         [sys.executable, "-m", "twin.cli", "run", "smoke", "--seed", str(seed), "--out", str(out),
-         "--time-limit-s", "120", "--quiet"],
+         "--quiet"],
         capture_output=True, text=True, env=env, timeout=600, check=True)
 
 
 @pytest.fixture(scope="module")
 def records(tmp_path_factory):
+    """Records of smoke seed 0 (hash seeds 1 and 4242) and seed 1 (hash seed 1), each run in
+    a fresh interpreter."""
     base = tmp_path_factory.mktemp("runs")
     a, b, c = base / "a", base / "b", base / "c"
     first = run(a, 0, "1")
@@ -62,11 +65,9 @@ SMOKE_SEED_0_SHA256 = {
 }
 
 
-def test_smoke_seed_0_gives_the_recorded_bytes(tmp_path):
-    subprocess.run([sys.executable, "-m", "twin.cli", "run", "smoke", "--seed", "0", "--out",
-                    str(tmp_path), "--quiet"], capture_output=True, text=True, timeout=600,
-                   check=True)
-    digests = {name: hashlib.sha256((tmp_path / name).read_bytes()).hexdigest()
+def test_smoke_seed_0_gives_the_recorded_bytes(records):
+    seed_0 = records[0]
+    digests = {name: hashlib.sha256((seed_0 / name).read_bytes()).hexdigest()
                for name in SMOKE_SEED_0_SHA256}
     assert digests == SMOKE_SEED_0_SHA256
 

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import cv2
 import pytest
@@ -68,7 +69,9 @@ def test_dask_local_cluster_gives_the_local_executors_bytes(reference, tmp_path)
     (("--dask", "local:2", "--jobs", "2"), "--jobs is for local processes"),
     (("--dask", "local:zero"), "expected local:N with N >= 1 workers"),
     (("--dask", "localhost"), "expected local:N or a scheduler address"),
-    (("--dask", "tcp://127.0.0.1:9"), "no scheduler answered"),
+    (("--dask", "tcp://127.0.0.1:9"), "no scheduler answered (connection refused)"),
+    (("--dask", "tcp://127.0.0.1"), "not a scheduler address (missing port number"),
+    (("--dask", "tls://127.0.0.1:9"), "TLS expects a `ssl_context`"),
 ])
 def test_a_bad_executor_is_one_line_before_anything_runs(tmp_path, args, message):
     out = tmp_path / "sweep"
@@ -234,6 +237,46 @@ def test_a_process_that_dies_is_a_failed_run_not_a_crash(how):
     outcome = run(RunTask(KillsItsReader(), 0))
     assert outcome.failed and outcome.files == {}
     assert outcome.error == "the run's process killed by SIGKILL"
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` exists and has not ended (a zombie has)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+_REQUESTER = """
+import sys
+from tests.long_run import NotesItsPidAndSleeps
+from twin.sweep_worker import RunTask, run_in_forked_process, run_in_fresh_process
+run = run_in_fresh_process if sys.argv[1] == "fresh interpreter" else run_in_forked_process
+run(RunTask(NotesItsPidAndSleeps(sys.argv[2]), 0))
+"""
+
+
+@pytest.mark.parametrize("how", ["fresh interpreter", "forked from the fork server"])
+def test_a_run_ends_when_the_process_that_asked_for_it_is_killed(how, tmp_path):
+    """A sweep killed with SIGKILL leaves no run computing: a forked run's parent, the fork
+    server, outlives the sweep while that run holds the server's pipe, so the run watches the
+    sweep itself."""
+    marker = tmp_path / "pid"
+    requester = subprocess.Popen([sys.executable, "-c", _REQUESTER, how, str(marker)])
+    try:
+        deadline = time.monotonic() + 60
+        while not (marker.exists() and marker.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        run_pid = int(marker.read_text())
+        assert _running(run_pid)
+    finally:
+        requester.kill()
+        requester.wait()
+    deadline = time.monotonic() + 5
+    while _running(run_pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _running(run_pid), f"the run's process {run_pid} outlived its sweep"
 
 
 def test_a_forked_run_gives_a_fresh_interpreter_s_bytes():

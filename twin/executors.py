@@ -1,8 +1,8 @@
 """Where a sweep's runs execute: local processes (the default) or a Dask cluster.
 
 Both run every run in a process of its own (``twin.sweep_worker``: forked from a warm fork
-server locally, a fresh interpreter on a Dask worker) and hand back its record, so a sweep's
-directory is the same whatever ran it. An executor takes ``(key, task)`` pairs and
+server, on a Dask worker too where it may have children, else a fresh interpreter) and hand
+back its record, so a sweep's directory is the same whatever ran it. An executor takes ``(key, task)`` pairs and
 yields ``(key, outcome)`` as runs finish; a run that raises or whose process dies is an outcome
 with an error, never an exception.
 """
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
@@ -76,9 +77,15 @@ class LocalProcesses:
 
 
 def run_on_worker(task: RunTask, record_dir: str | None) -> RunOutcome:
-    """A Dask task: the run in a fresh process; with ``record_dir`` (a path that every worker
-    shares with the client) the worker writes the record and returns only result.json."""
-    outcome = run_in_fresh_process(task)
+    """A Dask task: the run in a process of its own, forked from the worker's warm fork server
+    where the worker may have child processes (``distributed.worker.daemon: False``, as the
+    workers of ``--dask local:N`` are), else a fresh interpreter. With ``record_dir`` (a path
+    that every worker shares with the client) the worker writes the record and returns only
+    result.json."""
+    import multiprocessing
+
+    daemonic = multiprocessing.current_process().daemon  # multiprocessing forks it no children
+    outcome = run_in_fresh_process(task) if daemonic else run_in_forked_process(task)
     if record_dir is not None and not outcome.failed:
         write_record(Path(record_dir), outcome.files)
         outcome.files = {"result.json": outcome.files["result.json"]}
@@ -92,10 +99,12 @@ class DaskCluster:
     rescheduled by the scheduler; records come back to the client unless ``shared_records``."""
 
     def __init__(self, address: str, shared_records: bool = False) -> None:
+        import dask
         from distributed import Client, LocalCluster
 
         self.shared_records = shared_records
         self._cluster = None
+        self._worker_config: Any = None
         logging.getLogger("distributed").setLevel(logging.ERROR)
         if address.startswith("local:"):
             try:
@@ -104,6 +113,10 @@ class DaskCluster:
                 workers = 0
             if workers < 1:
                 raise ExecutorError(f"--dask {address}: expected local:N with N >= 1 workers")
+            # Workers that may have children fork each run from a warm fork server (about 1.5 s
+            # of interpreter start and imports less a run); set for the cluster's lifetime,
+            # since a worker that dies is started again.
+            self._worker_config = dask.config.set({"distributed.worker.daemon": False})
             self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                          dashboard_address=None, silence_logs=logging.ERROR)
             self.client = Client(self._cluster)
@@ -112,10 +125,13 @@ class DaskCluster:
             if "://" not in address:
                 raise ExecutorError(f"--dask {address}: expected local:N or a scheduler address "
                                     "such as tcp://HOST:8786")
+            _refuse_a_closed_port(address)
             try:
                 self.client = Client(address, timeout="10s")
             except (OSError, TimeoutError) as exc:
                 raise ExecutorError(f"--dask {address}: no scheduler answered ({exc})") from None
+            except (TypeError, ValueError) as exc:  # e.g. tls:// without Dask's TLS settings
+                raise ExecutorError(f"--dask {address}: {str(exc).splitlines()[0]}") from None
             self.name = f"Dask scheduler {address}"
 
     def capacity(self) -> int:
@@ -147,6 +163,28 @@ class DaskCluster:
         self.client.close()
         if self._cluster is not None:
             self._cluster.close()
+        if self._worker_config is not None:
+            self._worker_config.__exit__(None, None, None)  # the configuration as it was
+
+
+def _refuse_a_closed_port(address: str) -> None:
+    """An address whose port refuses connections has no scheduler: say so at once (Dask's
+    client would try again for its whole timeout, as for a scheduler still starting)."""
+    from distributed.comm import parse_address, parse_host_port
+
+    try:
+        scheme, location = parse_address(address)
+        host, port = parse_host_port(location)
+    except ValueError as exc:
+        raise ExecutorError(f"--dask {address}: not a scheduler address ({exc})") from None
+    if scheme != "tcp":
+        return
+    try:
+        socket.create_connection((host, port), timeout=2.0).close()
+    except ConnectionRefusedError:
+        raise ExecutorError(f"--dask {address}: no scheduler answered (connection refused)") from None
+    except OSError:
+        pass  # unreachable for now, or slow: Dask's client waits its timeout
 
 
 def make_executor(jobs: int | None, dask: str | None, shared_records: bool) -> Executor:

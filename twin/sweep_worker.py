@@ -8,20 +8,21 @@ process), and whoever asked for the run writes its record. Two ways to get that 
   (``multiprocessing``'s forkserver) that has imported the simulation and loaded its
   compiled kernels once (``twin.fork_server_preload``) and run nothing, so a run does not
   pay the interpreter's start, the imports and the kernels' loading (about 1.5 s) again.
-* :func:`run_in_fresh_process` (Dask workers, whose daemonic processes may not fork
+* :func:`run_in_fresh_process` (Dask workers whose daemonic processes may not fork
   children through ``multiprocessing``): a new interpreter; the child (:func:`main`) reads a
   pickled :class:`RunTask` on stdin and writes a pickled :class:`RunOutcome` on stdout.
 
-Either child exits by itself when its parent dies (a sweep killed with SIGKILL leaves no
-orphan that writes afterwards; a forked run's parent is the fork server, which exits with
-the sweep).
+Either child exits by itself as soon as the process that asked for it ends (a sweep killed
+with SIGKILL leaves no run that computes or writes afterwards).
 """
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing
 import os
 import pickle
+import select
 import signal
 import subprocess
 import sys
@@ -91,19 +92,32 @@ def _run_here(task: RunTask) -> RunOutcome:
     return RunOutcome(task.seed, files=files)
 
 
-def _exit_with_parent() -> None:
-    parent = os.getppid()
+def _exit_when_gone(requester_pid: int) -> None:
+    """Exit (status 1) as soon as the process that asked for this run has ended: nobody is
+    left to take the record, and a long run would go on computing for nothing."""
 
     def watch() -> None:
-        while os.getppid() == parent:
+        try:
+            handle = os.pidfd_open(requester_pid)  # readable once the process has ended
+        except ProcessLookupError:
+            os._exit(1)
+        except (AttributeError, OSError):  # no pidfds (not Linux 5.3 or later): poll
+            handle = None
+        if handle is not None:
+            select.select([handle], [], [])
+            os._exit(1)
+        while True:
+            try:
+                os.kill(requester_pid, 0)
+            except ProcessLookupError:
+                os._exit(1)
             time.sleep(_PARENT_POLL_S)
-        os._exit(1)
 
-    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+    threading.Thread(target=watch, daemon=True, name="requester-watch").start()
 
 
 def main() -> int:
-    _exit_with_parent()
+    _exit_when_gone(os.getppid())
     result_stream = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # stray prints must not corrupt the result
     task = pickle.load(sys.stdin.buffer)
@@ -113,14 +127,16 @@ def main() -> int:
     return 0
 
 
-def _forked_main(payload: bytes, results: Any, last_words_path: str) -> None:
+def _forked_main(payload: bytes, results: Any, last_words_path: str, requester_pid: int) -> None:
     """A forked run's body: the task unpickled here, the outcome sent back pickled, and
-    stderr into ``last_words_path`` (the parent tells the tail when the process dies)."""
+    stderr into ``last_words_path`` (the requester tells the tail when the process dies)."""
     last_words = os.open(last_words_path, os.O_WRONLY | os.O_APPEND)
     os.dup2(last_words, sys.stderr.fileno())
     os.dup2(last_words, sys.stdout.fileno())  # stray prints too
     os.close(last_words)
-    _exit_with_parent()
+    # Not the parent: the fork server outlives a requester that dies while a run that it
+    # forked is under way (the run holds the server's "a client is alive" pipe open).
+    _exit_when_gone(requester_pid)
     outcome = _run_here(pickle.loads(payload))
     results.send_bytes(pickle.dumps(outcome, protocol=pickle.HIGHEST_PROTOCOL))
     results.close()
@@ -134,7 +150,8 @@ def run_in_forked_process(task: RunTask) -> RunOutcome:
     os.close(descriptor)
     process = _FORK_SERVER.Process(
         target=_forked_main, name=f"oemtwin-run-seed-{task.seed}",
-        args=(pickle.dumps(task, protocol=pickle.HIGHEST_PROTOCOL), sender, last_words_path))
+        args=(pickle.dumps(task, protocol=pickle.HIGHEST_PROTOCOL), sender, last_words_path,
+              os.getpid()))
     try:
         process.start()
         sender.close()
@@ -198,4 +215,11 @@ def kill_running() -> None:
     with _live_lock:
         for process in _live:
             process.kill()
+
+
+# A process that exits with runs under way (a Dask worker that its nanny closes) kills them
+# first: multiprocessing would otherwise wait at exit for a forked run, which itself waits
+# for its fork server, which waits for this process. (atexit calls the handlers registered
+# last first: this one before multiprocessing's.)
+atexit.register(kill_running)
 
