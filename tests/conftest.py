@@ -59,6 +59,31 @@ def measured_rig(tmp_path_factory):
     return result, path
 
 
+# Thread counts that a result must not depend on: OpenCV's pool, and OpenBLAS's (numpy's and
+# the LAPACK that opencv-python bundles); both default to the machine's cores. The two calls
+# whose last bits follow them run on fixed counts (numerics/threads.py), and distance maps
+# avoid OpenCV's IPP path (numerics/distance.py).
+ONE_THREAD = {"OPENCV_FOR_THREADS_NUM": "1", "OPENBLAS_NUM_THREADS": "1"}
+TWO_THREADS = {"OPENCV_FOR_THREADS_NUM": "2", "OPENBLAS_NUM_THREADS": "2"}
+DEP_PAIR_SEED = 5
+
+
+@pytest.fixture(scope="session")
+def dep_pair(tmp_path_factory):
+    """The record folders of ``oemtwin run paper-on-device --seed 5 --time-limit-s 30``, run
+    twice, each in a fresh interpreter of another hash seed and thread count (one OpenCV and
+    OpenBLAS thread, then two). Each run measured its rig first: calibration.json and
+    rig_truth.json are among its files, which are not to be changed."""
+    base = tmp_path_factory.mktemp("dep-pair")
+    for name, hash_seed, threads in (("a", "7", ONE_THREAD), ("b", "9001", TWO_THREADS)):
+        subprocess.run(
+            [sys.executable, "-m", "twin.cli", "run", "paper-on-device", "--seed",
+             str(DEP_PAIR_SEED), "--out", str(base / name), "--time-limit-s", "30", "--quiet"],
+            capture_output=True, text=True, env={**os.environ, "PYTHONHASHSEED": hash_seed,
+                                                 **threads}, timeout=600, check=True)
+    return base / "a", base / "b"
+
+
 def python(code, *args, timeout=300):
     """``python -c CODE ARGS`` in a fresh interpreter (text output captured, not checked)."""
     return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -14,26 +15,30 @@ from hardware.conformance import check_devices
 from hardware.simulated import SimulatedRig
 from scenarios import load_scenario
 from scenarios.rig import ProjectorGeometry, RigParameters, has_ranges
-from tests.conftest import MEASURED_RIG_SEED
+from tests.conftest import DEP_PAIR_SEED, MEASURED_RIG_SEED
 from twin.calibration.accuracy import calibration_errors
 from twin.calibration.camera import CalibrationError, calibrate_camera
 from twin.calibration.file import CalibrationFileError, read_calibration, to_loop_calibration
 from twin.calibration.projector import ProjectorMapping
-from twin.calibration.simulated import calibrate_simulated
 
-SEEDS = (MEASURED_RIG_SEED, 12)  # not looked at while building the calibration
+# Neither was looked at while the calibration's accuracy was built (seed 5 was, later, for
+# its bits at other thread counts).
+SEEDS = (MEASURED_RIG_SEED, DEP_PAIR_SEED)
 
 
 @pytest.fixture(scope="module")
-def calibrated(measured_rig) -> dict[int, tuple[dict, dict]]:
-    """(calibration, rig truth) of paper-on-device's rig of each seed: the suite's measured rig
-    as ``oemtwin calibrate`` wrote it, the other measured here."""
+def calibrated(measured_rig, dep_pair) -> dict[int, tuple[dict, dict]]:
+    """(calibration, rig truth) of paper-on-device's rig of each seed, as the suite's measured
+    rig (``oemtwin calibrate``) and the DEP pair's first run (``oemtwin run``) wrote them."""
     result, path = measured_rig
     assert result.returncode == 0, result.stderr
-    written = (json.loads(path.read_text()), json.loads((path.parent / "rig_truth.json").read_text()))
-    scenario = load_scenario("paper-on-device")
-    return {seed: written if seed == MEASURED_RIG_SEED else calibrate_simulated(scenario, seed)
-            for seed in SEEDS}
+
+    def written(folder: Path, name: str) -> tuple[dict, dict]:
+        return json.loads((folder / name).read_text()), \
+            json.loads((folder / "rig_truth.json").read_text())
+
+    return {MEASURED_RIG_SEED: written(path.parent, path.name),
+            DEP_PAIR_SEED: written(dep_pair[0], "calibration.json")}
 
 
 def test_paper_on_device_draws_each_rig_from_its_ranges():

@@ -72,29 +72,12 @@ def test_smoke_seed_0_gives_the_recorded_bytes(records):
     assert digests == SMOKE_SEED_0_SHA256
 
 
-# Thread counts that a result must not depend on: OpenCV's pool, and OpenBLAS's (numpy's and
-# the LAPACK that opencv-python bundles); both default to the machine's cores. The two calls
-# whose last bits follow them run on fixed counts (numerics/threads.py), and distance maps
-# avoid OpenCV's IPP path (numerics/distance.py).
-ONE_THREAD = {"OPENCV_FOR_THREADS_NUM": "1", "OPENBLAS_NUM_THREADS": "1"}
-TWO_THREADS = {"OPENCV_FOR_THREADS_NUM": "2", "OPENBLAS_NUM_THREADS": "2"}
-
-
-def _dep_run(out: Path, hash_seed: str, threads: dict[str, str]) -> None:
-    env = {**os.environ, "PYTHONHASHSEED": hash_seed, **threads}
-    subprocess.run(
-        [sys.executable, "-m", "twin.cli", "run", "paper-on-device", "--seed", "5", "--out",
-         str(out), "--time-limit-s", "30", "--quiet"],
-        capture_output=True, text=True, env=env, timeout=600, check=True)
-
-
-def test_dep_physics_runs_are_byte_identical_across_processes_and_thread_counts(tmp_path):
+def test_dep_physics_runs_are_byte_identical_across_processes_and_thread_counts(dep_pair):
     # paper-on-device draws its rig and measures it first: the calibration is part of the run
     # (seed 5: without fixed thread counts its camera and stage calibrations both differ)
-    _dep_run(tmp_path / "a", "7", ONE_THREAD)
-    _dep_run(tmp_path / "b", "9001", TWO_THREADS)
+    a, b = dep_pair
     for name in (*FILES, "calibration.json", "rig_truth.json"):
-        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +86,7 @@ def snapshots(tmp_path_factory):
     thread counts, the loop given the rig's true calibration: that a measured calibration is
     the same in any process is the DEP test's above (calibration.json compared), and two
     measurements more would double these snaps' time for no other code."""
-    from tests.conftest import scenario_file
+    from tests.conftest import ONE_THREAD, TWO_THREADS, scenario_file
 
     base = tmp_path_factory.mktemp("snaps")
     scenario = scenario_file(base, "paper-on-device", "", calibration='"truth"')
