@@ -2,9 +2,9 @@
 
 Both run every run in a process of its own (``twin.sweep_worker``: forked from a warm fork
 server, on a Dask worker too where it may have children, else a fresh interpreter) and hand
-back its record, so a sweep's directory is the same whatever ran it. An executor takes ``(key, task)`` pairs and
-yields ``(key, outcome)`` as runs finish; a run that raises or whose process dies is an outcome
-with an error, never an exception.
+back its record, so a sweep's directory is the same whatever ran it. An executor takes
+``(key, task)`` pairs and yields ``(key, outcome)`` as runs finish; a run that raises or whose
+process dies is an outcome with an error, never an exception.
 """
 
 from __future__ import annotations

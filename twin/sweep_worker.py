@@ -36,7 +36,7 @@ from typing import Any
 
 from scenarios import Scenario
 
-_PARENT_POLL_S = 0.2
+_REQUESTER_POLL_S = 0.2
 # The child imports this module by name (under ``python -m`` it would be __main__, and the
 # outcome that it pickles would name a class that its parent cannot find).
 _CHILD = "import sys; from twin.sweep_worker import main; sys.exit(main())"
@@ -111,7 +111,7 @@ def _exit_when_gone(requester_pid: int) -> None:
                 os.kill(requester_pid, 0)
             except ProcessLookupError:
                 os._exit(1)
-            time.sleep(_PARENT_POLL_S)
+            time.sleep(_REQUESTER_POLL_S)
 
     threading.Thread(target=watch, daemon=True, name="requester-watch").start()
 
