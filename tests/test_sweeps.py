@@ -239,6 +239,28 @@ def test_a_process_that_dies_is_a_failed_run_not_a_crash(how):
     assert outcome.error == "the run's process killed by SIGKILL"
 
 
+class ExitsWithStatus3:
+    """Unpickled in the run's process, it ends that process at once with status 3."""
+
+    def __reduce__(self):
+        return os._exit, (3,)
+
+
+def test_runs_forked_from_threads_side_by_side_each_report_their_own_exit_status():
+    """A sweep starts and joins its forked runs from a thread a job; multiprocessing's
+    processes are not thread-safe there (CPython gh-130895: a run's status read by two
+    threads at once came out as 255 for about one process in ten)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from twin.sweep_worker import RunTask, run_in_forked_process
+
+    with ThreadPoolExecutor(4) as pool:
+        outcomes = list(pool.map(run_in_forked_process,
+                                 [RunTask(ExitsWithStatus3(), seed) for seed in range(120)]))
+    errors = [outcome.error for outcome in outcomes]
+    assert errors == ["the run's process exited with status 3"] * 120
+
+
 def _running(pid: int) -> bool:
     """Whether process ``pid`` exists and has not ended (a zombie has)."""
     try:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import atexit
 import multiprocessing
+import multiprocessing.connection
 import os
 import pickle
 import select
@@ -47,6 +48,14 @@ FORK_SERVER_PRELOAD = ("twin.fork_server_preload", "twin.sweep_worker")
 _FORK_SERVER = multiprocessing.get_context("forkserver")
 _FORK_SERVER.set_forkserver_preload(list(FORK_SERVER_PRELOAD))
 _live_lock = threading.Lock()
+# multiprocessing's processes are not thread-safe, and a sweep starts and joins its runs from
+# a thread a job: ``Process.start`` polls every child that is still listed
+# (``multiprocessing.process._cleanup``), and a forked child's exit status is one message on
+# its sentinel, so two threads that poll one child race for it and the loser overwrites the
+# status with 255 (CPython gh-130895; 21 of 400 processes from four threads, measured here): a
+# run that had finished was recorded as failed. Every start and every read of a status is
+# taken under this lock, a read only once the sentinel is readable, so that none blocks.
+_status_lock = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -153,7 +162,8 @@ def run_in_forked_process(task: RunTask) -> RunOutcome:
         args=(pickle.dumps(task, protocol=pickle.HIGHEST_PROTOCOL), sender, last_words_path,
               os.getpid()))
     try:
-        process.start()
+        with _status_lock:
+            process.start()
         sender.close()
         with _live_lock:
             _live.add(process)
@@ -161,23 +171,31 @@ def run_in_forked_process(task: RunTask) -> RunOutcome:
             data = receiver.recv_bytes()
         except EOFError:  # the process died before it answered
             data = b""
-        process.join()
-        if process.exitcode == 0 and data:
+        exitcode = _join(process)
+        if exitcode == 0 and data:
             outcome: RunOutcome = pickle.loads(data)
             return outcome
         last = Path(last_words_path).read_text("utf-8", "replace").strip().splitlines()
-        return RunOutcome(task.seed, error=f"the run's process {_how_it_ended(process.exitcode)}",
+        return RunOutcome(task.seed, error=f"the run's process {_how_it_ended(exitcode)}",
                           detail="\n".join(last[-_LAST_WORDS_LINES:]))
     except BaseException:
-        if process.is_alive():
+        if process.pid is not None:  # started: it may run still
             process.kill()
-            process.join()
+            _join(process)
         raise
     finally:
         with _live_lock:
             _live.discard(process)
         receiver.close()
         os.unlink(last_words_path)
+
+
+def _join(process: multiprocessing.process.BaseProcess) -> int | None:
+    """``process``'s exit status, once it has ended (read under ``_status_lock``)."""
+    multiprocessing.connection.wait([process.sentinel])
+    with _status_lock:
+        process.join()  # does not block: the process has ended
+    return process.exitcode
 
 
 def _how_it_ended(code: int | None) -> str:
