@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -111,14 +112,26 @@ def test_camera_that_stops_trips_on_the_frame_gap(tmp_path):
 def test_sigint_to_a_running_realtime_run_trips_and_exits_130(tmp_path):
     out = tmp_path / "run"
     scenario = scenario_file(tmp_path, "smoke", LOOSE)
+    # unbuffered bytes: what is read here before communicate() is not held in a reader's buffer
     process = subprocess.Popen([sys.executable, "-m", "twin.cli", "run", str(scenario), "--realtime",
-                                "--time-limit-s", "60", "--out", str(out), "--quiet"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                "--time-limit-s", "60", "--out", str(out)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0,
                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    time.sleep(8.0)  # set-up (a few s), then the run
+    said = b""
+    stuck = threading.Timer(300, process.kill)  # a run that never gets there fails, not hangs
+    stuck.start()
+    try:
+        while b"running in wall-clock time" not in said:  # the operator's cue: set-up is done
+            line = process.stderr.readline()
+            assert line, f"the run ended before its cue: {said.decode()}"
+            said += line
+    finally:
+        stuck.cancel()
+    time.sleep(1.0)  # into the run
     process.send_signal(signal.SIGINT)
     stdout, stderr = process.communicate(timeout=60)
-    result = subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
+    result = subprocess.CompletedProcess(process.args, process.returncode, stdout.decode(),
+                                         (said + stderr).decode())
     record = assert_tripped(out, result, "signal_SIGINT", status=EXIT_SIGINT)
     assert record["aborted"]["at_s"] > 0
 

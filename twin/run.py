@@ -346,6 +346,10 @@ def run_scenario(scenario: Scenario, seed: int, out_dir: Path | None = None,
                 stop_physics = twin.keep_time()
             if controller.watchdog is not None:
                 controller.watchdog.start()
+            if progress:  # the operator's cue: from here on the interlock may switch the field on
+                print(f"oemtwin: set up in {setup_wall_s:.1f} s; running in wall-clock time "
+                      "(Ctrl-C switches the field off and ends the run)", file=sys.stderr,
+                      flush=True)
         try:
             # now: 0 unless an assembled run has run part of the way
             end_s = scheduler.run(max(limit_s - scheduler.now_s(), 0.0))
