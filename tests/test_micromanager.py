@@ -192,11 +192,21 @@ def test_a_camera_of_another_size_than_the_scenarios_is_refused_before_the_run(t
 
 def test_calibrating_the_twin_through_micromanager_meets_the_calibration_bounds(tmp_path: Path) -> None:
     import json
+    from importlib import resources
 
     from twin.cli import main
 
+    # The twin's stage keeps wall-clock time: smoke's (5 mm/s^2, 0.2 s to settle) spent 9 s of
+    # this test's 23 waiting for its moves; a more agile one takes the same frames.
+    smoke = resources.files("scenarios").joinpath("smoke.toml").read_text()
+    agile = smoke.replace("[stage]\n", "[stage]\nsettle_time_s = 0.05\n").replace(
+        "max_acceleration_mm_s2 = 5.0\nmax_speed_mm_s = 5.0", "max_acceleration_mm_s2 = 50.0\n"
+        "max_speed_mm_s = 20.0")
+    assert agile.count("= 50.0") == 1 and "settle_time_s = 0.05" in agile
+    (tmp_path / "agile.toml").write_text(agile)
+    rig = _twin_rig(tmp_path, **{'scenario = "smoke"': f'scenario = "{tmp_path / "agile.toml"}"'})
     out = tmp_path / "cal" / "calibration.json"
-    assert main(["calibrate", "--rig", str(_twin_rig(tmp_path)), "--out", str(out)]) == 0
+    assert main(["calibrate", "--rig", str(rig), "--out", str(out)]) == 0
     content = json.loads(out.read_text())
     assert content["measured_on"]["rig_file"] == "twin-mm"
     from twin.calibration.accuracy import calibration_errors
