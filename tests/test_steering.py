@@ -132,11 +132,12 @@ def test_wanderers_never_overlap_each_other(seed):
 
 @settings(max_examples=60, deadline=None)
 @given(st.integers(1, 40), st.integers(0, 2**32 - 1), st.floats(50.0, 20000.0),
-       st.floats(0.002, 0.5), st.booleans())
+       st.floats(0.002, 0.5), st.booleans(), st.integers(1, 40))
 def test_the_neighbour_grid_finds_exactly_the_neighbours_of_all_pairs(n, seed, spread_um, dt,
-                                                                      alike):
+                                                                      alike, ticks):
     """The grid's 3 x 3 cells around an object hold every object that its look-ahead can reach,
-    also after the others moved by up to one tick's travel (they move before it in a tick)."""
+    also after every object moved for up to the ``ticks`` ticks that the grid serves, at up to
+    its top speed, and braked or sped up meanwhile (the stopping distances changed)."""
     from twin.steering import _gather_neighbours, _neighbour_grid
 
     rng = np.random.default_rng(seed)  # dt up to 0.5 s: a tick's travel as wide as a cell
@@ -146,47 +147,49 @@ def test_the_neighbour_grid_finds_exactly_the_neighbours_of_all_pairs(n, seed, s
     a_max = np.resize(rng.uniform(50.0, 500.0, size), n)
     s_max = np.resize(rng.uniform(50.0, 500.0, size), n)
     speed = s_max if alike else rng.uniform(0.0, 1.0, n) * s_max
-    stop_um = speed * speed / (2.0 * a_max) + speed * dt
-    x0, y0, cell_um, columns, starts, order = _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um)
+    x0, y0, cell_um, columns, starts, order = _neighbour_grid(dt, pos, radius, a_max, s_max, speed,
+                                                              ticks)
     heading = rng.uniform(-np.pi, np.pi, n)
-    moved = pos + (rng.uniform(0.0, 1.0, n) * s_max * dt)[:, None] * np.c_[np.cos(heading),
-                                                                          np.sin(heading)]
+    travel = (s_max if alike else rng.uniform(0.0, 1.0, n) * s_max) * dt * ticks
+    now = pos + travel[:, None] * np.c_[np.cos(heading), np.sin(heading)]
+    speed_now = s_max if alike else rng.uniform(0.0, 1.0, n) * s_max
+    stop_um = speed_now * speed_now / (2.0 * a_max) + speed_now * dt
     neighbours = np.empty(n, np.int64)
     for i in range(n):
-        now = moved.copy()
-        now[i:] = pos[i:]  # objects after i have not moved yet; i stands where the grid saw it
         reach_max = s_max[i] ** 2 / (2.0 * a_max[i]) + s_max[i] * dt + 2.0 * radius[i]
-        count = _gather_neighbours(i, pos[i, 0], pos[i, 1], reach_max, now, radius, stop_um, x0,
+        count = _gather_neighbours(i, now[i, 0], now[i, 1], reach_max, now, radius, stop_um, x0,
                                    y0, cell_um, columns, starts, order, neighbours)
         lim = reach_max + radius + stop_um
-        offset = np.abs(now - pos[i])
+        offset = np.abs(now - now[i])
         expected = {j for j in range(n) if j != i and offset[j, 0] < lim[j] and offset[j, 1] < lim[j]}
         assert sorted(neighbours[:count].tolist()) == sorted(expected)
 
 
 def test_the_neighbour_grid_keeps_an_object_that_came_closer_within_the_tick():
     """An object at the far edge of its cell, and another two cells on that came within reach
-    during the tick (it moved first): the grid's cells leave room for the tick's travel."""
+    during the ticks that the grid serves, at full speed: the grid's cells leave room for
+    that travel."""
     from twin.steering import _gather_neighbours, _neighbour_grid
 
-    dt, radius_um, a_max, s_max = 0.25, 20.0, 100.0, 200.0
+    dt, radius_um, a_max, s_max, ticks = 0.25, 20.0, 100.0, 200.0, 4
     stop_um = s_max**2 / (2 * a_max) + s_max * dt
     reach_um = s_max**2 / (2 * a_max) + s_max * dt + 2 * radius_um
     lim_um = reach_um + radius_um + stop_um  # what the look-ahead test accepts
-    travel_um = s_max * dt
+    travel_um = s_max * dt * ticks
     n = 3
-    limits = [np.full(n, v) for v in (radius_um, a_max, s_max, stop_um)]
-    _, _, cell_um, *_ = _neighbour_grid(dt, np.zeros((n, 2)), *limits[:3], limits[3])
+    limits = [np.full(n, v) for v in (radius_um, a_max, s_max, s_max)]  # speeds: s_max
+    _, _, cell_um, *_ = _neighbour_grid(dt, np.zeros((n, 2)), *limits, ticks)
     # the grid starts two cells before the leftmost object (index 2, at x = 0)
     x_late = cell_um * (1 - 1e-6)  # object 1: the last micrometre of its cell
-    x_early = x_late + lim_um + travel_um / 2  # object 0, which moves first, toward 1
+    x_early = x_late + lim_um + travel_um / 2  # object 0, which moves toward 1
     pos = np.array([[x_early, 0.0], [x_late, 0.0], [0.0, 0.0]])
-    x0, y0, cell_um, columns, starts, order = _neighbour_grid(dt, pos, *limits[:3], limits[3])
+    x0, y0, cell_um, columns, starts, order = _neighbour_grid(dt, pos, *limits, ticks)
     now = pos.copy()
     now[0, 0] -= travel_um
     neighbours = np.empty(n, np.int64)
-    count = _gather_neighbours(1, pos[1, 0], pos[1, 1], reach_um, now, limits[0], limits[3], x0, y0,
-                               cell_um, columns, starts, order, neighbours)
+    count = _gather_neighbours(1, now[1, 0], now[1, 1], reach_um, now, limits[0],
+                               np.full(n, stop_um), x0, y0, cell_um, columns, starts, order,
+                               neighbours)
     assert 0 in neighbours[:count].tolist()
 
 
@@ -196,18 +199,19 @@ def test_the_neighbour_grid_stays_small_for_objects_spread_far_apart():
     rng = np.random.default_rng(3)
     n, dt = 30, 0.002
     radius, a_max, s_max = np.full(n, 2.0), np.full(n, 100.0), np.full(n, 1.0)
-    stop_um = np.zeros(n)
+    speed = np.zeros(n)
     square = np.concatenate([rng.uniform(0.0, 1e7, (n - 10, 2)), rng.uniform(0.0, 50.0, (10, 2))])
     line = square * [1.0, 0.0]  # all on one row
     for pos in (square, line):
-        _check_all_pairs(pos, radius, a_max, s_max, stop_um, dt, max_cells=64 * n + 4096)
+        _check_all_pairs(pos, radius, a_max, s_max, speed, dt, max_cells=64 * n + 4096)
 
 
-def _check_all_pairs(pos, radius, a_max, s_max, stop_um, dt, max_cells):
+def _check_all_pairs(pos, radius, a_max, s_max, speed, dt, max_cells):
     from twin.steering import _gather_neighbours, _neighbour_grid
 
     n = len(pos)
-    x0, y0, cell_um, columns, starts, order = _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um)
+    stop_um = speed * speed / (2.0 * a_max) + speed * dt
+    x0, y0, cell_um, columns, starts, order = _neighbour_grid(dt, pos, radius, a_max, s_max, speed, 1)
     assert len(starts) <= max_cells + 1
     neighbours = np.empty(n, np.int64)
     for i in range(n):

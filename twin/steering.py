@@ -42,6 +42,9 @@ from numerics.compiled import cached_njit
 KIND_OEM = 0
 KIND_WANDERER = 1
 ROTATE_FIRST_TOLERANCE_RAD = 0.05
+# Ticks that one neighbour grid serves: its cells widen by as many ticks' travel (a few um at
+# most at the scenarios' speeds, against cells of a hundred or more)
+GRID_TICKS = 32
 
 
 @cached_njit(nogil=True, error_model="numpy")
@@ -142,14 +145,18 @@ def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, re
 
 
 @cached_njit(nogil=True, error_model="numpy")
-def _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um):
-    """A uniform grid over the objects for the neighbour search, as a table of cell starts.
+def _neighbour_grid(dt, pos, radius, a_max, s_max, speed_um_s, ticks):
+    """A uniform grid over the objects for the neighbour search, as a table of cell starts,
+    good for the next ``ticks`` ticks.
 
     A cell is as wide as the farthest that one object's look-ahead test can reach to another
-    (reach + radius + stopping distance), plus one tick's travel (objects before i have moved
-    this tick when i is tested): every object that the test can accept lies in one of the
-    3 x 3 cells around i, so searching them finds exactly the neighbours that testing all
-    pairs finds, in O(n + cells) instead of O(n^2).
+    (reach + radius + the stopping distance of the fastest that it can go over these ticks),
+    plus ``ticks`` ticks' travel (every object, the tested one too, moves while the grid
+    stands): every object that the test can accept lies in one of the 3 x 3 cells around i's
+    position then, so searching them finds exactly the neighbours that testing all pairs
+    finds, in O(n + cells) instead of O(n^2). (The test's outcome does not depend on the
+    order in which it meets them: one grid serves many ticks with the same bits.)
+    ``speed_um_s``: each object's speed now; none goes faster than it or its s_max later.
     Returns (x0, y0, cell um, columns, starts (cells + 1,), order (n,)): the objects of cells
     a .. b - 1 (row-major keys) are ``order[starts[a]:starts[b]]``, each cell's by index.
     """
@@ -157,12 +164,13 @@ def _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um):
     reach, extent, travel = 0.0, 0.0, 0.0
     x0, y0, x1, y1 = math.inf, math.inf, -math.inf, -math.inf
     for j in range(n):
+        fastest = max(s_max[j], speed_um_s[j])
         reach = max(reach, s_max[j] * s_max[j] / (2.0 * a_max[j]) + s_max[j] * dt + 2.0 * radius[j])
-        extent = max(extent, radius[j] + stop_um[j])
-        travel = max(travel, s_max[j] * dt)
+        extent = max(extent, radius[j] + fastest * fastest / (2.0 * a_max[j]) + fastest * dt)
+        travel = max(travel, fastest * dt)
         x0, y0 = min(x0, pos[j, 0]), min(y0, pos[j, 1])
         x1, y1 = max(x1, pos[j, 0]), max(y1, pos[j, 1])
-    cell = max(reach + extent + travel, 1e-6) * (1.0 + 1e-9) + 1e-9
+    cell = max(reach + extent + ticks * travel, 1e-6) * (1.0 + 1e-9) + 1e-9
     # The table has a slot a cell: objects spread far apart with small reaches would make
     # it huge. Wider cells hold more candidates but find the same neighbours (each is tested
     # against its exact bound), so past a budget of cells the cell widens to fit it.
@@ -196,8 +204,8 @@ def _neighbour_grid(dt, pos, radius, a_max, s_max, stop_um):
 def _gather_neighbours(i, px, py, reach_max, pos, radius, stop_um, grid_x0, grid_y0, cell_um,
                        columns, starts, order, neighbours) -> int:
     """Every object j != i within ``reach_max + radius[j] + stop_um[j]`` of (px, py) on both
-    axes, into ``neighbours``; returns how many. (px, py): i's position when the grid was
-    built; the others may have moved since by up to the tick's travel that the grid allows."""
+    axes, into ``neighbours``; returns how many. (px, py): i's position now; i and the others
+    may have moved since the grid was built by up to the travel that the grid allows."""
     count = 0
     col = int(math.floor((px - grid_x0) / cell_um))
     row = int(math.floor((py - grid_y0) / cell_um))
@@ -228,10 +236,11 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
     uniform(-1, 1) draws for object i this tick; w_r applies to angles (rad) and to
     magnitudes (um/s^2), as in the paper. Returns nothing.
     """
+    speed_um_s = _speeds(vel)
     _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
           enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
           res, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2,
-          travelled, _speeds(vel))
+          travelled, speed_um_s, _neighbour_grid(dt, pos, radius, a_max, s_max, speed_um_s, 1))
 
 
 @cached_njit(nogil=True, error_model="numpy")
@@ -246,17 +255,17 @@ def _speeds(vel):
 def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
           enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
           res, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2,
-          travelled, speed_um_s):
+          travelled, speed_um_s, grid):
     """:func:`kinematics_step`, given ``speed_um_s`` = |vel| of every object, which it updates to
-    the new velocities' (a run of ticks computes each speed once: the hypot it had anyway)."""
+    the new velocities' (a run of ticks computes each speed once: the hypot it had anyway), and
+    a :func:`_neighbour_grid` good for this tick."""
     n = pos.shape[0]
     neighbours = np.empty(n, np.int64)
     stop_um = np.empty(n)
     for j in range(n):
         speed = speed_um_s[j]
         stop_um[j] = speed * speed / (2.0 * a_max[j]) + speed * dt
-    grid_x0, grid_y0, cell_um, columns, starts, order = _neighbour_grid(dt, pos, radius, a_max,
-                                                                        s_max, stop_um)
+    grid_x0, grid_y0, cell_um, columns, starts, order = grid
     for i in range(n):
         if not enabled[i] or (bounded[i] and not _inside_box(box, pos[i, 0], pos[i, 1])):
             vel[i, 0] = vel[i, 1] = 0.0
@@ -409,11 +418,15 @@ def kinematics_ticks(count, dt, pos, theta, vel, omega, acc, a_max, s_max, alpha
     ``theta_out[t]``. One call for a run of ticks saves the 500 Hz loop's per-call overhead."""
     n_out = pos_out.shape[1]
     speed_um_s = _speeds(vel)
+    grid = _neighbour_grid(dt, pos, radius, a_max, s_max, speed_um_s, min(GRID_TICKS, count))
     for t in range(count):
+        if t > 0 and t % GRID_TICKS == 0:
+            grid = _neighbour_grid(dt, pos, radius, a_max, s_max, speed_um_s,
+                                   min(GRID_TICKS, count - t))
         _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
               enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius,
               clear_map, res, wander_draws, first_draw + t, wander_rate_rad, wander_rate_um_s2,
-              wander_strength_um_s2, travelled, speed_um_s)
+              wander_strength_um_s2, travelled, speed_um_s, grid)
         for i in range(n_out):
             pos_out[t, i, 0] = pos[i, 0]
             pos_out[t, i, 1] = pos[i, 1]
