@@ -7,13 +7,15 @@ Runs ``paper-simulation`` seed 0 for ``--seconds`` simulated s and keeps the inp
 shared, not copied). Then times the kernel on fresh copies of those inputs, best of
 ``--rounds``. With ``--against REV`` it also loads ``twin/steering.py`` as it is at REV
 (``git show``), times both in turn on the same states (so that the machine's load falls on
-both), prints the ratio, and checks that both leave every array bit for bit the same.
+both), prints the ratio, and checks that both leave every array bit for bit the same (every
+input that both kernels take, by name; see ``FILLERS`` for inputs that only an older one takes).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import inspect
 import os
 import subprocess
 import sys
@@ -21,6 +23,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
@@ -30,22 +33,29 @@ REPO = Path(__file__).resolve().parent.parent
 CAPTURE_EVERY, CAPTURES = 50, 40
 
 
-def capture(seconds: float) -> list[tuple]:
+def parameters(kernel: Callable) -> list[str]:
+    return list(inspect.signature(getattr(kernel, "py_func", kernel)).parameters)
+
+
+def capture(seconds: float) -> list[dict[str, Any]]:
+    """Inputs of some kernel calls, by parameter name (so that a commit whose kernel takes
+    other inputs can still be timed on them: see ``FILLERS``)."""
     from scenarios import load_scenario
     from twin.modules import kinematics
     from twin.run import assemble
 
-    calls: list[tuple] = []
+    calls: list[dict[str, Any]] = []
     seen = [0]
     kernel = kinematics.kinematics_ticks
+    names = parameters(kernel)
 
-    def spy(count, *args):
+    def spy(*args):
         seen[0] += 1
-        if seen[0] % CAPTURE_EVERY == 0 and count >= 50 and len(calls) < CAPTURES:
-            calls.append((count, *(a if isinstance(a, np.ndarray) and a.size >= 10**6
-                                   else a.copy() if isinstance(a, np.ndarray) else a
-                                   for a in args)))
-        return kernel(count, *args)
+        if seen[0] % CAPTURE_EVERY == 0 and args[0] >= 50 and len(calls) < CAPTURES:
+            calls.append({name: a if isinstance(a, np.ndarray) and a.size >= 10**6
+                          else a.copy() if isinstance(a, np.ndarray) else a
+                          for name, a in zip(names, args, strict=True)})
+        return kernel(*args)
 
     kinematics.kinematics_ticks = spy
     try:
@@ -56,18 +66,38 @@ def capture(seconds: float) -> list[tuple]:
     return calls
 
 
-def fresh(calls: list[tuple]) -> list[tuple]:
-    """Copies of the captured inputs (the kernel works in place); the map stays shared."""
-    return [tuple(a.copy() if isinstance(a, np.ndarray) and a.size < 10**6 else a for a in call)
-            for call in calls]
+# Inputs that a kernel of another commit takes and this tree's does not, made from a call's
+# inputs: ``travelled`` (every object's path length, accumulated; removed at the commit after
+# 5eea9a4, since no module read it).
+FILLERS: dict[str, Callable[[dict[str, Any]], Any]] = {
+    "travelled": lambda call: np.zeros(len(call["pos"])),
+}
 
 
-def timed_us_per_tick(kernel: Callable, calls: list[tuple]) -> tuple[float, list[tuple]]:
-    states = fresh(calls)
+def fresh(calls: list[dict[str, Any]], kernel: Callable) -> list[tuple]:
+    """Copies of the captured inputs (the kernel works in place), as ``kernel``'s arguments;
+    the map stays shared."""
+    def argument(call: dict[str, Any], name: str) -> Any:
+        value = call[name] if name in call else FILLERS[name](call)
+        return value.copy() if isinstance(value, np.ndarray) and value.size < 10**6 else value
+
+    names = parameters(kernel)
+    return [tuple(argument(call, name) for name in names) for call in calls]
+
+
+def timed_us_per_tick(kernel: Callable, calls: list[dict[str, Any]]
+                      ) -> tuple[float, dict[str, list[Any]]]:
+    """us a tick of ``kernel`` on fresh copies of ``calls``; what it left in every input that
+    this tree's kernel also takes, by name."""
+    states = fresh(calls, kernel)
     start = time.perf_counter()
     for state in states:
         kernel(*state)
-    return (time.perf_counter() - start) / sum(call[0] for call in calls) * 1e6, states
+    elapsed_s = time.perf_counter() - start
+    names = parameters(kernel)
+    left = {name: [state[k] for state in states] for k, name in enumerate(names)
+            if name in calls[0]}
+    return elapsed_s / sum(int(call["count"]) for call in calls) * 1e6, left
 
 
 def kernel_at(rev: str) -> Callable:
@@ -98,10 +128,10 @@ def main() -> int:
             print(f"kernel_speed: {error.stderr.strip()}", file=sys.stderr)
             return 2
     calls = capture(args.seconds)
-    print(f"{len(calls)} captured calls, {sum(call[0] for call in calls)} ticks of "
-          f"{calls[0][2].shape[0]} objects")
+    print(f"{len(calls)} captured calls, {sum(int(call['count']) for call in calls)} ticks of "
+          f"{len(calls[0]['pos'])} objects")
     best = {name: np.inf for name in kernels}
-    results: dict[str, list[tuple]] = {}
+    results: dict[str, dict[str, list[Any]]] = {}
     for name, kernel in kernels.items():  # compile (or load) outside the timing
         timed_us_per_tick(kernel, calls[:1])
     for _ in range(args.rounds):
@@ -111,8 +141,10 @@ def main() -> int:
     for name in kernels:
         print(f"{name:>12}: {best[name]:6.2f} us a tick")
     if args.against:
-        same = all(np.array_equal(x, y) for a, b in zip(*results.values(), strict=True)
-                   for x, y in zip(a, b, strict=True) if isinstance(x, np.ndarray))
+        ours, theirs = results["this tree"], results[args.against]
+        same = all(np.array_equal(x, y) for name in ours.keys() & theirs.keys()
+                   for x, y in zip(ours[name], theirs[name], strict=True)
+                   if isinstance(x, np.ndarray))
         print(f"this tree / {args.against}: {best[args.against] / best['this tree']:.2f}x faster; "
               f"results {'bit for bit the same' if same else 'DIFFERENT'}")
         return 0 if same else 1

@@ -133,16 +133,18 @@ class Sim:
         self.box = np.array([-1e9, -1e9, 1e9, 1e9]) if box is None else box
         self.draws = np.random.default_rng(seed).uniform(-1, 1, (len(movers.pos), 1, 3))
         self.rng = np.random.default_rng(seed)
+        self.travelled_um = np.zeros(len(movers.pos))  # each object's path length so far
 
     def step(self, wander_rate: float = 0.02, wander_strength: float = 100.0) -> None:
         m = self.m
         self.draws[:] = self.rng.uniform(-1, 1, self.draws.shape)
+        before_um = m.pos.copy()
         kinematics_step(self.dt, m.pos, m.theta, m.vel, m.omega, m.acc, m.a_max, m.s_max,
                         m.alpha_max, m.omega_max, m.radius, m.kind, m.enabled, m.bounded, self.box,
                         m.allow_reverse, m.paths, m.path_len, m.path_node, m.path_radius,
                         self.clearance, self.res, self.draws, 0, wander_rate, wander_rate * 1e3,
-                        wander_strength,
-                        m.travelled)
+                        wander_strength)
+        self.travelled_um += np.hypot(*(m.pos - before_um).T)
 
 
 @pytest.fixture

@@ -42,7 +42,7 @@ def test_speed_and_acceleration_never_exceed_their_maxima(strict_numpy):
         assert abs(m.omega[0]) <= omega_max + 1e-12
         assert abs(m.omega[0] - prev_w) / sim.dt <= alpha_max * (1 + 1e-9) + 1e-9
         prev_v, prev_w = m.vel[0].copy(), m.omega[0]
-    assert m.travelled[0] > 3000  # it really went somewhere
+    assert sim.travelled_um[0] > 3000  # it really went somewhere
 
 
 def test_rotates_before_moving_from_rest():
@@ -81,7 +81,7 @@ def test_wander_keeps_speed_within_limits_and_moves():
     for _ in range(5000):
         sim.step()
         assert np.linalg.norm(m.vel[0]) <= 100.0 + 1e-9
-    assert m.travelled[0] > 100.0
+    assert sim.travelled_um[0] > 100.0
 
 
 def random_map(seed, size_px=160):

@@ -40,7 +40,6 @@ class Movers:
     path_len: np.ndarray
     path_node: np.ndarray
     path_radius: np.ndarray
-    travelled: np.ndarray
     semi_axes_um: np.ndarray  # (n, 2) drawn shape (ellipse semi-axes)
     n_oems: int
 
@@ -77,7 +76,7 @@ class Movers:
             paths=np.zeros((n, MAX_PATH_NODES, 2)),
             path_len=np.zeros(n, np.int64), path_node=np.zeros(n, np.int64),
             path_radius=per_row(oem_path_radius_um, 0.0),
-            travelled=np.zeros(n), semi_axes_um=semi_axes, n_oems=n_oems,
+            semi_axes_um=semi_axes, n_oems=n_oems,
         )
 
     def set_path(self, oem: int, path: np.ndarray | None) -> None:

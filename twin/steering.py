@@ -226,7 +226,7 @@ def _gather_neighbours(i, px, py, reach_max, pos, radius, stop_um, grid_x0, grid
 def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius,
                     kind, enabled, bounded, box, allow_reverse, paths, path_len, path_node,
                     path_radius, clear_map, res, wander_draws, draw_index, wander_rate_rad,
-                    wander_rate_um_s2, wander_strength_um_s2, travelled):
+                    wander_rate_um_s2, wander_strength_um_s2):
     """Advance every enabled object by one tick of ``dt`` seconds, in place.
 
     OEM light patterns (kind 0) use obstacle-avoidance(path-following); moving
@@ -240,7 +240,7 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
     _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
           enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
           res, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2,
-          travelled, speed_um_s, _neighbour_grid(dt, pos, radius, a_max, s_max, speed_um_s, 1))
+          speed_um_s, _neighbour_grid(dt, pos, radius, a_max, s_max, speed_um_s, 1))
 
 
 @cached_njit(nogil=True, error_model="numpy")
@@ -255,7 +255,7 @@ def _speeds(vel):
 def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
           enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
           res, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2,
-          travelled, speed_um_s, grid):
+          speed_um_s, grid):
     """:func:`kinematics_step`, given ``speed_um_s`` = |vel| of every object, which it updates to
     the new velocities' (a run of ticks computes each speed once: the hypot it had anyway), and
     a :func:`_neighbour_grid` good for this tick."""
@@ -389,7 +389,6 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
         if bounded[i] and not _inside_box(box, nx, ny):
             nx, ny, v1x, v1y, ax, ay = px, py, 0.0, 0.0, 0.0, 0.0
             speed_next = 0.0
-        travelled[i] += math.hypot(nx - px, ny - py)
         pos[i, 0], pos[i, 1] = nx, ny
         vel[i, 0], vel[i, 1] = v1x, v1y
         speed_um_s[i] = speed_next
@@ -411,8 +410,7 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
 def kinematics_ticks(count, dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max,
                      radius, kind, enabled, bounded, box, allow_reverse, paths, path_len,
                      path_node, path_radius, clear_map, res, wander_draws, first_draw,
-                     wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2, travelled,
-                     pos_out, theta_out):
+                     wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2, pos_out, theta_out):
     """``count`` consecutive :func:`kinematics_step` ticks (draws ``first_draw`` onward), in
     place; after tick t the first ``len(pos_out[t])`` objects' poses go to ``pos_out[t]`` and
     ``theta_out[t]``. One call for a run of ticks saves the 500 Hz loop's per-call overhead."""
@@ -426,7 +424,7 @@ def kinematics_ticks(count, dt, pos, theta, vel, omega, acc, a_max, s_max, alpha
         _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
               enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius,
               clear_map, res, wander_draws, first_draw + t, wander_rate_rad, wander_rate_um_s2,
-              wander_strength_um_s2, travelled, speed_um_s, grid)
+              wander_strength_um_s2, speed_um_s, grid)
         for i in range(n_out):
             pos_out[t, i, 0] = pos[i, 0]
             pos_out[t, i, 1] = pos[i, 1]
