@@ -163,6 +163,28 @@ def test_a_path_from_inside_another_oem_s_disc_leaves_it_with_no_closer():
     assert min(approaches["leave_freely"]) < 100.0 - slack_um  # it runs at the other OEM
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 30), st.floats(1.0, 300.0))
+def test_discs_block_exactly_the_edges_that_testing_every_edge_finds(planner_and_map, seed, count,
+                                                                    largest_um):
+    """The grid of the roadmap's edges misses none that a disc blocks (discs anywhere, on the
+    map's rim and off it too, small and wider than a cell), and ``upto`` counts what each
+    prefix of the discs blocks."""
+    from twin.planning.free_space import segments_hit_discs
+
+    planner, _ = planner_and_map
+    rng = np.random.default_rng(seed)
+    size_um = np.array([400.0, 300.0]) * RES
+    discs = Discs(rng.uniform(-0.05, 1.05, (count, 2)) * size_um,
+                  rng.uniform(0.0, largest_um, count))
+    a, b = planner.node_xy[planner.edges[:, 0]], planner.node_xy[planner.edges[:, 1]]
+    ids, upto = planner._blocked_ids_by_prefix(discs)
+    for d in range(count):
+        expected = segments_hit_discs(a, b, discs.xy_um[:d + 1],
+                                      discs.radius_um[:d + 1] + planner.radius_um)
+        assert sorted(ids[:upto[d]]) == np.flatnonzero(expected).tolist()
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.lists(st.integers(0, 12), min_size=1, max_size=8))
 def test_the_blocked_mask_of_a_query_is_all_its_discs_whatever_earlier_queries_shared(

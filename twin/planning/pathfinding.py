@@ -30,18 +30,34 @@ from twin.planning.search import parent_chain
 
 @cached_njit(nogil=True)
 def _grid_edges(a, b, cell_um, n_cols, n_rows):
-    """CSR of roadmap edges per grid cell (an edge lists in every cell its bounding box meets)."""
+    """CSR of roadmap edges per grid cell: each edge listed in every cell that it passes through
+    (widened by a micrometre's millionth against rounding), by index. (Listing an edge in every
+    cell of its bounding box instead would list a long diagonal edge in many cells that it never
+    meets: the queries' candidates would double.)"""
+    widen_um = 1e-6
     counts = np.zeros(n_cols * n_rows + 1, np.int64)
+    out = np.empty(0, np.int64)
     for pass_ in range(2):
         fill = counts.copy()
         if pass_ == 1:
             out = np.empty(counts[-1], np.int64)
         for e in range(a.shape[0]):
-            c0 = int(min(a[e, 0], b[e, 0]) / cell_um)
-            c1 = int(max(a[e, 0], b[e, 0]) / cell_um)
-            r0 = int(min(a[e, 1], b[e, 1]) / cell_um)
-            r1 = int(max(a[e, 1], b[e, 1]) / cell_um)
+            ax, ay, bx, by = a[e, 0], a[e, 1], b[e, 0], b[e, 1]
+            if ay > by:
+                ax, ay, bx, by = bx, by, ax, ay
+            r0 = int(math.floor((ay - widen_um) / cell_um))
+            r1 = int(math.floor((by + widen_um) / cell_um))
             for r in range(max(r0, 0), min(r1, n_rows - 1) + 1):
+                # the part of the edge in this row of cells spans x from x_low to x_high
+                y_low, y_high = max(ay, r * cell_um), min(by, (r + 1) * cell_um)
+                if by > ay:
+                    x_low = ax + (bx - ax) * (y_low - ay) / (by - ay)
+                    x_high = ax + (bx - ax) * (y_high - ay) / (by - ay)
+                else:
+                    x_low, x_high = ax, bx
+                x_low, x_high = min(x_low, x_high), max(x_low, x_high)
+                c0 = int(math.floor((x_low - widen_um) / cell_um))
+                c1 = int(math.floor((x_high + widen_um) / cell_um))
                 for c in range(max(c0, 0), min(c1, n_cols - 1) + 1):
                     if pass_ == 0:
                         counts[r * n_cols + c + 1] += 1
@@ -270,7 +286,7 @@ class PRMStarPlanner:
         self._edge_a, self._edge_b = a, b
         self._edge_length = np.linalg.norm(b - a, axis=1)
         width_um, height_um = world.size_um
-        self._cell_um = 400.0
+        self._cell_um = 200.0  # about a disc's reach: fewest candidates a query (150-300 alike)
         self._grid_cols = int(width_um / self._cell_um) + 1
         self._grid_rows = int(height_um / self._cell_um) + 1
         self._cell_start, self._cell_edges = _grid_edges(a, b, self._cell_um, self._grid_cols,
