@@ -1,3 +1,4 @@
+import math
 import os
 import subprocess
 import sys
@@ -125,10 +126,12 @@ class Sim:
     """A tiny harness around the kinematics kernel: one map, some movers."""
 
     def __init__(self, movers: Movers, clearance_um: np.ndarray, resolution_um: float,
-                 dt_s: float = 0.002, box: np.ndarray | None = None, seed: int = 0) -> None:
+                 dt_s: float = 0.002, box: np.ndarray | None = None, seed: int = 0,
+                 slack_um: float = math.inf) -> None:
         self.m = movers
         self.clearance = np.ascontiguousarray(clearance_um, np.float32)
         self.res = resolution_um
+        self.slack_um = slack_um  # the map's LabeledMap.lipschitz_slack_um (inf: none)
         self.dt = dt_s
         self.box = np.array([-1e9, -1e9, 1e9, 1e9]) if box is None else box
         self.draws = np.random.default_rng(seed).uniform(-1, 1, (len(movers.pos), 1, 3))
@@ -142,8 +145,8 @@ class Sim:
         kinematics_step(self.dt, m.pos, m.theta, m.vel, m.omega, m.acc, m.a_max, m.s_max,
                         m.alpha_max, m.omega_max, m.radius, m.kind, m.enabled, m.bounded, self.box,
                         m.allow_reverse, m.paths, m.path_len, m.path_node, m.path_radius,
-                        self.clearance, self.res, self.draws, 0, wander_rate, wander_rate * 1e3,
-                        wander_strength)
+                        self.clearance, self.res, self.slack_um, self.draws, 0, wander_rate,
+                        wander_rate * 1e3, wander_strength)
         self.travelled_um += np.hypot(*(m.pos - before_um).T)
 
 

@@ -222,3 +222,51 @@ def _check_all_pairs(pos, radius, a_max, s_max, speed, dt, max_cells):
         lim = reach_max + radius + stop_um
         expected = {j for j in range(n) if j != i and offset[j, 0] < lim[j] and offset[j, 1] < lim[j]}
         assert sorted(neighbours[:count].tolist()) == sorted(expected)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(0, 2**32 - 1), st.floats(0.5, 9.0))
+def test_an_exact_map_keeps_its_lipschitz_promise(seed, pairs_seed, resolution_um):
+    """The clearance that the look-ahead reads at two points on the map differs by at most
+    their distance (and a millionth of it) plus the map's slack: pairs within a pixel, across
+    a few and across the map, wherever the map lies."""
+    from twin.steering import _clearance
+
+    canvas = random_map(seed, size_px=120).obstacles
+    lm = LabeledMap.from_obstacles(canvas, resolution_um)
+    rng = np.random.default_rng(pairs_seed)
+    size_um = np.array(lm.size_um)
+    a = rng.uniform(0.0, 1.0, (600, 2)) * size_um
+    spans = np.repeat([0.3, 3.0, 200.0], 200)[:, None] * resolution_um
+    b = np.clip(a + rng.uniform(-1.0, 1.0, (600, 2)) * spans, 0.0, size_um - 1e-9)
+    for p, q in zip(a, b, strict=True):
+        gap = abs(_clearance(lm.clearance_um, resolution_um, *p)
+                  - _clearance(lm.clearance_um, resolution_um, *q))
+        assert gap <= np.hypot(*(p - q)) * (1 + 1e-6) + lm.lipschitz_slack_um
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.integers(0, 10_000), st.integers(0, 2**32 - 1))
+def test_the_look_ahead_that_trusts_an_exact_map_answers_as_the_one_that_does_not(seed, placement):
+    """OEMs crossing a cluttered map among wanderers: with the map's Lipschitz slack, which
+    lets a trace skip its last lookup, every tick leaves every array exactly as without."""
+    from twin.registry import Movers
+
+    lm = random_map(seed, size_px=300)
+    rng = np.random.default_rng(placement)
+    free = np.argwhere(lm.clearance_um > 35.0)[:, ::-1] * RES + RES / 2
+    picks = free[rng.choice(len(free), 16, replace=False)]
+    semi_axes_um = rng.uniform(5.0, 25.0, (12, 2))
+    runs = []
+    for slack_um in (lm.lipschitz_slack_um, np.inf):
+        m = Movers.build(picks[:4], np.zeros(4), (400.0, 400.0, 4.0, 4.0), 30.0, 60.0, True,
+                         picks[4:], np.zeros(12), semi_axes_um, (100.0, 100.0, 0.5, 0.5))
+        for k in range(4):  # straight through whatever lies between: avoidance at work
+            m.set_path(k, np.array([picks[k], picks[(k + 2) % 4]]))
+        runs.append((m, Sim(m, lm.clearance_um, RES, seed=placement % 1000, slack_um=slack_um)))
+    (trusting, sim_a), (doubting, sim_b) = runs
+    for _ in range(1500):
+        sim_a.step()
+        sim_b.step()
+        for name in ("pos", "theta", "vel", "omega", "acc", "path_node"):
+            assert np.array_equal(getattr(trusting, name), getattr(doubting, name)), name

@@ -8,6 +8,7 @@ M combines the two (the clearance of the union is the minimum of both).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -22,13 +23,18 @@ class LabeledMap:
     obstacles: np.ndarray  # bool (rows, cols), True = obstacle
     resolution_um: float
     clearance_um: np.ndarray  # float32 distance to the nearest obstacle pixel
+    # The clearance that the map gives at two points (nearest-pixel lookups) differs by at most
+    # their distance plus this (um); inf: no such promise (a map patched in place as frames
+    # arrive). The kinematics' look-ahead ends a trace early where this settles it.
+    lipschitz_slack_um: float = math.inf
 
     @staticmethod
     def from_obstacles(obstacles: np.ndarray, resolution_um: float) -> LabeledMap:
+        """The map of an obstacle raster, its clearance the exact Euclidean distance transform."""
         free = np.ascontiguousarray((~obstacles).astype(np.uint8))
-        clearance = distance_to_zero_px(free)
-        return LabeledMap(obstacles, float(resolution_um),
-                          (clearance * np.float32(resolution_um)).astype(np.float32))
+        clearance = (distance_to_zero_px(free) * np.float32(resolution_um)).astype(np.float32)
+        return LabeledMap(obstacles, float(resolution_um), clearance,
+                          exact_transform_slack_um(clearance, resolution_um))
 
     @property
     def size_um(self) -> tuple[float, float]:
@@ -88,3 +94,13 @@ class LabeledMap:
             taken.append(p)
             out.append(p)
         return np.asarray(out).reshape(-1, 2)
+
+
+def exact_transform_slack_um(clearance_um: np.ndarray, resolution_um: float) -> float:
+    """:attr:`LabeledMap.lipschitz_slack_um` of an exact distance transform in float32 um, for
+    a trace that allows a millionth of each distance besides (the scale's float32 rounding):
+    two points lie up to a pixel's half diagonal from their pixels' centres each, and each
+    value, the float32 rounding of an exact distance, of its root and of its scaling, is off
+    by less than 2e-7 of itself."""
+    largest_um = float(clearance_um.max()) if clearance_um.size else 0.0
+    return math.sqrt(2.0) * resolution_um * (1.0 + 1e-6) + 1e-6 * largest_um

@@ -66,13 +66,26 @@ def _clearance(clear_map: np.ndarray, res: float, x: float, y: float) -> float:
 
 
 @cached_njit(nogil=True, error_model="numpy")
-def static_capsule_clear(clear_map: np.ndarray, res: float, px: float, py: float, dx: float,
-                         dy: float, length: float, radius: float) -> bool:
+def _surely_on_map(clear_map: np.ndarray, res: float, x: float, y: float) -> bool:
+    """True only if :func:`_clearance` reads (x, y) from the map (a pixel's margin inside, so
+    that no rounding of x / res can take it off)."""
+    return (0.0 <= x <= (clear_map.shape[1] - 1) * res
+            and 0.0 <= y <= (clear_map.shape[0] - 1) * res)
+
+
+@cached_njit(nogil=True, error_model="numpy")
+def static_capsule_clear(clear_map: np.ndarray, res: float, slack_um: float, px: float, py: float,
+                         dx: float, dy: float, length: float, radius: float) -> bool:
     """True if a disc of ``radius`` swept from p along unit d for ``length`` stays in free space.
 
     Sphere tracing on the clearance map: clearance is 1-Lipschitz, so a step of
     (clearance - radius) cannot skip an obstacle. An object already closer than
-    ``radius`` may move as long as it gets no closer.
+    ``radius`` may move as long as it gets no closer. ``slack_um``: the map's promise that
+    the clearance that it gives at two points differs by at most their distance (and a
+    millionth of it) plus this (:attr:`twin.mapping.LabeledMap.lipschitz_slack_um`; inf:
+    none). With a promise, a trace
+    whose clearance already covers the rest of the way and the slack stops there: the last
+    lookup, which it skips, could only have found the way clear (the same answer, sooner).
     """
     c = _clearance(clear_map, res, px, py)
     r = min(radius, c)
@@ -82,6 +95,9 @@ def static_capsule_clear(clear_map: np.ndarray, res: float, px: float, py: float
         if c < r:
             return False
         if t >= length:
+            return True
+        if (c - r >= (length - t) * (1.0 + 1e-6) + slack_um
+                and _surely_on_map(clear_map, res, px + length * dx, py + length * dy)):
             return True
         t = min(length, t + max(c - r, step_min))
         c = _clearance(clear_map, res, px + t * dx, py + t * dy)
@@ -134,12 +150,12 @@ def _clamp2_norm(x: float, y: float, limit: float) -> tuple[float, float, float]
 
 
 @cached_njit(nogil=True, error_model="numpy")
-def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, res, bounded, box,
-                dx, dy, length) -> bool:
+def _path_clear(i, pos, radius, stop_um, neighbours, n_neighbours, clear_map, res, slack_um,
+                bounded, box, dx, dy, length) -> bool:
     px, py = pos[i, 0], pos[i, 1]
     if bounded[i] and not _inside_box(box, px + length * dx, py + length * dy):
         return False
-    if not static_capsule_clear(clear_map, res, px, py, dx, dy, length, radius[i]):
+    if not static_capsule_clear(clear_map, res, slack_um, px, py, dx, dy, length, radius[i]):
         return False
     return _dynamic_capsule_clear(i, pos, radius, stop_um, neighbours, n_neighbours, dx, dy, length)
 
@@ -225,8 +241,8 @@ def _gather_neighbours(i, px, py, reach_max, pos, radius, stop_um, grid_x0, grid
 @cached_njit(nogil=True, error_model="numpy")
 def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius,
                     kind, enabled, bounded, box, allow_reverse, paths, path_len, path_node,
-                    path_radius, clear_map, res, wander_draws, draw_index, wander_rate_rad,
-                    wander_rate_um_s2, wander_strength_um_s2):
+                    path_radius, clear_map, res, slack_um, wander_draws, draw_index,
+                    wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2):
     """Advance every enabled object by one tick of ``dt`` seconds, in place.
 
     OEM light patterns (kind 0) use obstacle-avoidance(path-following); moving
@@ -234,13 +250,16 @@ def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, om
     inside ``box`` (the projector operating space); a bounded object outside it
     cannot be moved and waits. ``wander_draws[i, draw_index]`` holds three
     uniform(-1, 1) draws for object i this tick; w_r applies to angles (rad) and to
-    magnitudes (um/s^2), as in the paper. Returns nothing.
+    magnitudes (um/s^2), as in the paper. ``clear_map`` (um, float32, pixels of ``res`` um) is
+    the static clearance, ``slack_um`` its :attr:`~twin.mapping.LabeledMap.lipschitz_slack_um`
+    (inf: no promise). Returns nothing.
     """
     speed_um_s = _speeds(vel)
     _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
           enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
-          res, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2,
-          speed_um_s, _neighbour_grid(dt, pos, radius, a_max, s_max, speed_um_s, 1))
+          res, slack_um, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2,
+          wander_strength_um_s2, speed_um_s, _neighbour_grid(dt, pos, radius, a_max, s_max,
+                                                             speed_um_s, 1))
 
 
 @cached_njit(nogil=True, error_model="numpy")
@@ -254,8 +273,8 @@ def _speeds(vel):
 @cached_njit(nogil=True, error_model="numpy")
 def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
           enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
-          res, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2,
-          speed_um_s, grid):
+          res, slack_um, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2,
+          wander_strength_um_s2, speed_um_s, grid):
     """:func:`kinematics_step`, given ``speed_um_s`` = |vel| of every object, which it updates to
     the new velocities' (a run of ticks computes each speed once: the hypot it had anyway), and
     a :func:`_neighbour_grid` good for this tick."""
@@ -343,8 +362,8 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
         if speed1 > 0.0:
             look = speed1 * speed1 / (2.0 * amax) + speed1 * dt + 0.05 * radius[i]
             dx, dy = v1x / speed1, v1y / speed1
-            if not _path_clear(i, pos, radius, stop_um, neighbours, count, clear_map, res, bounded, box,
-                               dx, dy, look):
+            if not _path_clear(i, pos, radius, stop_um, neighbours, count, clear_map, res, slack_um,
+                               bounded, box, dx, dy, look):
                 # Blocked: Stop, joined with Seek toward the nearest free direction if any.
                 sx, sy = _clamp2(-v0x / dt, -v0y / dt, amax)
                 base = math.atan2(ady, adx)
@@ -355,8 +374,8 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
                     for sign in (1.0, -1.0):
                         phi = base + sign * step * math.pi / 180.0
                         cx, cy = math.cos(phi), math.sin(phi)
-                        if _path_clear(i, pos, radius, stop_um, neighbours, count, clear_map, res, bounded,
-                                       box, cx, cy, scan):
+                        if _path_clear(i, pos, radius, stop_um, neighbours, count, clear_map, res,
+                                       slack_um, bounded, box, cx, cy, scan):
                             free_x, free_y = cx, cy
                             found = True
                             break
@@ -371,8 +390,8 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
                     found = False
                     if w > 0.0:
                         wlook = w * w / (2.0 * amax) + w * dt + 0.05 * radius[i]
-                        if _path_clear(i, pos, radius, stop_um, neighbours, count, clear_map, res, bounded,
-                                       box, wx / w, wy / w, wlook):
+                        if _path_clear(i, pos, radius, stop_um, neighbours, count, clear_map, res,
+                                       slack_um, bounded, box, wx / w, wy / w, wlook):
                             ax, ay = tx, ty
                             v1x, v1y, speed_next = wx, wy, w
                             found = True
@@ -409,7 +428,7 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
 @cached_njit(nogil=True, error_model="numpy")
 def kinematics_ticks(count, dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max,
                      radius, kind, enabled, bounded, box, allow_reverse, paths, path_len,
-                     path_node, path_radius, clear_map, res, wander_draws, first_draw,
+                     path_node, path_radius, clear_map, res, slack_um, wander_draws, first_draw,
                      wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2, pos_out, theta_out):
     """``count`` consecutive :func:`kinematics_step` ticks (draws ``first_draw`` onward), in
     place; after tick t the first ``len(pos_out[t])`` objects' poses go to ``pos_out[t]`` and
@@ -423,8 +442,8 @@ def kinematics_ticks(count, dt, pos, theta, vel, omega, acc, a_max, s_max, alpha
                                    min(GRID_TICKS, count - t))
         _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
               enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius,
-              clear_map, res, wander_draws, first_draw + t, wander_rate_rad, wander_rate_um_s2,
-              wander_strength_um_s2, speed_um_s, grid)
+              clear_map, res, slack_um, wander_draws, first_draw + t, wander_rate_rad,
+              wander_rate_um_s2, wander_strength_um_s2, speed_um_s, grid)
         for i in range(n_out):
             pos_out[t, i, 0] = pos[i, 0]
             pos_out[t, i, 1] = pos[i, 1]

@@ -62,7 +62,7 @@ class KinematicsModule:
                          m.alpha_max, m.omega_max, m.radius, m.kind, m.enabled, m.bounded,
                          np.array([-1e9, -1e9, 1e9, 1e9]), m.allow_reverse, m.paths, m.path_len,
                          m.path_node, m.path_radius, np.full((4, 4), 10.0, np.float32), 1.0,
-                         np.zeros((2, 1, 3)), 0, 0.0, 0.0, 0.0, np.zeros((1, 1, 2)),
+                         np.inf, np.zeros((2, 1, 3)), 0, 0.0, 0.0, 0.0, np.zeros((1, 1, 2)),
                          np.zeros((1, 1)))
 
     def _advance(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -80,9 +80,9 @@ class KinematicsModule:
                              m.s_max, m.alpha_max, m.omega_max, m.radius, m.kind, m.enabled,
                              m.bounded, state.box, m.allow_reverse, m.paths, m.path_len, m.path_node,
                              m.path_radius, state.map.clearance_um, state.map.resolution_um,
-                             state.wander.block, first, mo.wander_rate, mo.wander_rate * 1e3,
-                             mo.wander_strength_mm_s2 * 1e3, xy[done:done + taken],
-                             theta[done:done + taken])
+                             state.map.lipschitz_slack_um, state.wander.block, first,
+                             mo.wander_rate, mo.wander_rate * 1e3, mo.wander_strength_mm_s2 * 1e3,
+                             xy[done:done + taken], theta[done:done + taken])
             done += taken
         box = state.box
         lit = ((xy[..., 0] >= box[0]) & (xy[..., 0] <= box[2]) & (xy[..., 1] >= box[1])

@@ -27,8 +27,9 @@ def _segment_clear(clear_map, res, ax, ay, bx, by, radius) -> bool:
     dx, dy = bx - ax, by - ay
     length = math.hypot(dx, dy)
     if length == 0.0:
-        return static_capsule_clear(clear_map, res, ax, ay, 1.0, 0.0, 0.0, radius)
-    return static_capsule_clear(clear_map, res, ax, ay, dx / length, dy / length, length, radius)
+        return static_capsule_clear(clear_map, res, math.inf, ax, ay, 1.0, 0.0, 0.0, radius)
+    return static_capsule_clear(clear_map, res, math.inf, ax, ay, dx / length, dy / length, length,
+                                radius)
 
 
 @cached_njit(nogil=True)
