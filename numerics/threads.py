@@ -18,14 +18,29 @@ the cores of the machine that ran it.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-import cv2
 from threadpoolctl import threadpool_limits
 
 LAPACK_THREADS = 2
 OPENCV_MATCH_THREADS = 2
+
+
+def blas_on_one_thread_by_default() -> None:
+    """BLAS on one thread in this process and the processes that it starts, unless
+    ``OPENBLAS_NUM_THREADS`` says otherwise (then nothing changes). The products on a run's
+    path are small (a few hundred rows): a second thread gains no wall time, and its idle
+    spinning took 13 to 18 % more CPU time in a DEP run, which side-by-side runs (a sweep, the
+    tests) then lack. Records are the same bits at any count (``tests/test_determinism.py``
+    compares runs on one and two); the calls whose bits follow it keep their own
+    (:func:`fixed_lapack_threads`). The variable also holds for the libraries that load
+    later, the limit for those that have."""
+    if "OPENBLAS_NUM_THREADS" in os.environ:
+        return
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def fixed_lapack_threads() -> threadpool_limits:
@@ -36,6 +51,8 @@ def fixed_lapack_threads() -> threadpool_limits:
 @contextmanager
 def fixed_opencv_threads() -> Iterator[None]:
     """Within: OpenCV on OPENCV_MATCH_THREADS threads (its count before is restored after)."""
+    import cv2  # here: the command line sets BLAS's threads without loading OpenCV
+
     before = cv2.getNumThreads()
     cv2.setNumThreads(OPENCV_MATCH_THREADS)
     try:

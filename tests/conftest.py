@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
+from numerics.threads import blas_on_one_thread_by_default
+
 # The suite's two xdist workers share this machine's two cores: OpenCV's thread pool in each
 # would only contend for them (it took a fifth of the suite's CPU time, for no gain in wall
 # time). Frames and records are the same bits at any OpenCV thread count
@@ -18,6 +20,9 @@ from hypothesis import settings
 # cv2 before this file runs: hence the call besides the variable).
 os.environ.setdefault("OPENCV_FOR_THREADS_NUM", "1")
 cv2.setNumThreads(int(os.environ["OPENCV_FOR_THREADS_NUM"]))
+# BLAS likewise, as the command line has it (numerics/threads.py): its idle threads spun for
+# a twentieth of the suite's CPU time (453 -> 432 s).
+blas_on_one_thread_by_default()
 
 # The suite's property tests draw the same examples on every run (derived from each test), so
 # that CI passes or fails on the code, not on the draw; `pytest --hypothesis-profile=explore`

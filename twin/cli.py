@@ -205,7 +205,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
+    from numerics.threads import blas_on_one_thread_by_default
+
     args = _parser().parse_args(argv)
+    blas_on_one_thread_by_default()
     if args.command == "planners":
         from twin import planners_command
 

@@ -82,12 +82,15 @@ class RunOutcome:
 def _run_here(task: RunTask) -> RunOutcome:
     import cv2
 
+    from numerics.threads import blas_on_one_thread_by_default
     from twin.run import run_scenario
 
     # A sweep's parallelism is its runs side by side (one a core by default): OpenCV's own
     # pool inside each would only contend for the cores (a fifth more CPU time a calibration
-    # or vision run, measured) and changes no bit of a record.
+    # or vision run, measured) and changes no bit of a record; BLAS's likewise (a Dask
+    # worker on another machine has not had the command line's say).
     cv2.setNumThreads(1)
+    blas_on_one_thread_by_default()
 
     with tempfile.TemporaryDirectory(prefix="oemtwin-run-") as temporary:
         out = Path(temporary) / "record"
