@@ -83,9 +83,9 @@ def static_capsule_clear(clear_map: np.ndarray, res: float, slack_um: float, px:
     ``radius`` may move as long as it gets no closer. ``slack_um``: the map's promise that
     the clearance that it gives at two points differs by at most their distance (and a
     millionth of it) plus this (:attr:`twin.mapping.LabeledMap.lipschitz_slack_um`; inf:
-    none). With a promise, a trace
-    whose clearance already covers the rest of the way and the slack stops there: the last
-    lookup, which it skips, could only have found the way clear (the same answer, sooner).
+    none). With a promise, a trace whose clearance already covers the rest of the way and
+    the slack stops there: the last lookup, which it skips, could only have found the way
+    clear (the same answer, sooner).
     """
     c = _clearance(clear_map, res, px, py)
     r = min(radius, c)
