@@ -8,14 +8,18 @@ for other argument types: a wrong number or a crash, from then on for every proc
 loads the cache. A sweep's runs start together, often on a cache that an install or an
 edit has just made cold, so this is not rare here.
 
-:func:`cached_njit` compiles as ``numba.njit(cache=True, ...)`` does, but each compile
-(cache lookup, compilation and save, callees compiled on the way included) holds one lock
-file shared by every process of this user on this machine, so the index and data files
-are only ever read and written by one process at a time. Warm calls never take it.
+:func:`cached_njit` compiles as ``numba.njit(cache=True, ...)`` does, but each compile of
+a function (cache lookup, compilation and save) holds that function's lock file, shared by
+every process of this user on this machine, so a function's index and data files are only
+ever read and written by one process at a time, while other processes compile other
+functions. A caller's compile compiles its callees inside it, so locks are only ever taken
+from caller to callee, in the order of an acyclic call graph: no two processes can wait
+for each other. Warm calls never take a lock.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import sys
 import tempfile
@@ -35,53 +39,73 @@ except ImportError:  # not POSIX: numba's own behaviour, unlocked
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-LOCK_PATH = Path(tempfile.gettempdir()) / f"oemtwin-numba-cache-{getattr(os, 'getuid', int)()}.lock"
+# One lock file per compiled function, in a directory of this user's.
+LOCK_DIR = Path(tempfile.gettempdir()) / f"oemtwin-numba-cache-{getattr(os, 'getuid', int)()}.locks"
 _DISPATCHERS: list[Dispatcher] = []  # every cached_njit function, in definition order
-_process_lock = threading.RLock()  # the file lock is per process: threads nest through this
-_depth = 0
-_lock_fd = -1
+_process_lock = threading.RLock()  # file locks are per process: threads nest through this
+_held: dict[str, list[int]] = {}  # lock file name -> [descriptor, depth] in this process
+
+
+def lock_name(dispatcher: Dispatcher) -> str:
+    """The name of ``dispatcher``'s lock file in :data:`LOCK_DIR`: its cache index's name
+    and a digest of that index's path (two checkouts' functions lock apart)."""
+    try:
+        index_path = str(dispatcher._cache._cache_file._index_path)  # type: ignore[attr-defined]
+    except AttributeError:  # no cache locator: the function's name keys its lock
+        function = dispatcher.py_func
+        index_path = f"{function.__module__}.{function.__qualname__}"
+    digest = hashlib.sha1(index_path.encode(), usedforsecurity=False).hexdigest()[:16]
+    return f"{Path(index_path).name}.{digest}.lock"
 
 
 @contextmanager
-def cache_lock() -> Iterator[None]:
-    """Hold the machine-wide compile lock (re-entrant within a process)."""
-    global _depth, _lock_fd
+def compile_lock(dispatcher: Dispatcher) -> Iterator[None]:
+    """Hold ``dispatcher``'s compile lock (re-entrant within a process)."""
+    name = lock_name(dispatcher)
     with _process_lock:
-        if _depth == 0:
-            _lock_fd = _open_lock()
-            if _lock_fd >= 0:
+        held = _held.get(name)
+        if held is None:
+            descriptor = _open_lock(name)
+            if descriptor >= 0:
                 try:
-                    fcntl.flock(_lock_fd, fcntl.LOCK_EX)
+                    fcntl.flock(descriptor, fcntl.LOCK_EX)
                 except BaseException:
-                    os.close(_lock_fd)
+                    os.close(descriptor)
                     raise
-        _depth += 1
+            held = _held[name] = [descriptor, 0]
+        held[1] += 1
         try:
             yield
         finally:
-            _depth -= 1
-            if _depth == 0 and _lock_fd >= 0:
-                os.close(_lock_fd)  # closing the descriptor releases the lock
-                _lock_fd = -1
+            held[1] -= 1
+            if held[1] == 0:
+                del _held[name]
+                if held[0] >= 0:
+                    os.close(held[0])  # closing the descriptor releases the lock
 
 
 _warned = False
 
 
-def _open_lock() -> int:
+def _open_lock(name: str) -> int:
     """The lock file's descriptor, or -1 (said once on stderr) where there can be none: a
     platform without flock, or a temporary directory that cannot hold the file. Compiling
     goes on unlocked then, as numba does by itself."""
     global _warned
     if fcntl is None:
         return -1
+    path = LOCK_DIR / name
     try:
-        # Read-only is enough for flock, and lets the file's mode be whatever it is.
-        return os.open(LOCK_PATH, os.O_RDONLY | os.O_CREAT, 0o600)
+        try:
+            # Read-only is enough for flock, and lets the file's mode be whatever it is.
+            return os.open(path, os.O_RDONLY | os.O_CREAT, 0o600)
+        except FileNotFoundError:
+            LOCK_DIR.mkdir(mode=0o700, exist_ok=True)  # the temporary directory must exist
+            return os.open(path, os.O_RDONLY | os.O_CREAT, 0o600)
     except OSError as error:
         if not _warned:
             _warned = True
-            print(f"oemtwin: cannot open the compile lock {LOCK_PATH} ({error.strerror}): "
+            print(f"oemtwin: cannot open the compile lock {path} ({error.strerror}): "
                   "compiling without it, so processes that compile at once may spoil numba's "
                   "cache", file=sys.stderr)
         return -1
@@ -91,18 +115,18 @@ def _locked(dispatcher: Dispatcher) -> Dispatcher:
     unlocked_compile = dispatcher.compile
 
     def compile_under_lock(sig: Any) -> Any:
-        with cache_lock():
+        with compile_lock(dispatcher):
             return unlocked_compile(sig)
 
     # Every path to a new overload (a call, a caller's typing, a recompile) goes through
     # the dispatcher's compile method, so an instance attribute covers them all.
     dispatcher.compile = compile_under_lock  # type: ignore[method-assign]
-    dispatcher.compiles_under_cache_lock = True  # type: ignore[attr-defined]
+    dispatcher.compiles_under_lock = True  # type: ignore[attr-defined]
     return dispatcher
 
 
 def cached_njit(**options: Any) -> Callable[[F], F]:
-    """``numba.njit(cache=True, **options)`` whose compilations hold :func:`cache_lock`."""
+    """``numba.njit(cache=True, **options)`` whose compilations hold :func:`compile_lock`."""
     if "cache" in options:
         raise TypeError("cached_njit always caches; do not pass cache=")
 
@@ -123,7 +147,7 @@ def load_cached_overloads() -> int:
     for dispatcher in _DISPATCHERS:
         magic = dispatcher.targetctx.codegen().magic_tuple()  # type: ignore[attr-defined]
         try:
-            with cache_lock():
+            with compile_lock(dispatcher):
                 index = dispatcher._cache._cache_file._load_index()  # type: ignore[attr-defined]
             for key in index:
                 signature, machine = key[0], key[1]

@@ -11,26 +11,28 @@ from contextlib import contextmanager
 import numpy as np
 from numba.core.dispatcher import Dispatcher
 
-from numerics.compiled import LOCK_PATH
+from numerics.compiled import LOCK_DIR, lock_name
 from tests.conftest import python
 
 PACKAGES = ("numerics", "physics", "scenarios", "twin", "hardware", "analysis")
-# Holds the compile lock until stdin closes; says "held" once it has it.
-HOLDER = ("import sys; from numerics.compiled import cache_lock\n"
-          "with cache_lock():\n"
-          "    print('held', flush=True); sys.stdin.read()\n")
+# Holds a lock file (argv[1]) as compile_lock does until stdin closes; says "held" once it has it.
+HOLDER = ("import fcntl, os, sys\n"
+          "descriptor = os.open(sys.argv[1], os.O_RDONLY | os.O_CREAT, 0o600)\n"
+          "fcntl.flock(descriptor, fcntl.LOCK_EX)\n"
+          "print('held', flush=True); sys.stdin.read()\n")
 
 
 @contextmanager
-def lock_held_by_another_process():
-    with subprocess.Popen([sys.executable, "-c", HOLDER], stdin=subprocess.PIPE,
-                          stdout=subprocess.PIPE, text=True) as holder:
+def lock_held_by_another_process(dispatcher):
+    LOCK_DIR.mkdir(mode=0o700, exist_ok=True)
+    with subprocess.Popen([sys.executable, "-c", HOLDER, str(LOCK_DIR / lock_name(dispatcher))],
+                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) as holder:
         assert holder.stdout.readline() == "held\n"
         yield
         holder.stdin.close()  # the holder lets go
 
 
-def test_every_compiled_function_of_the_project_compiles_under_the_cache_lock():
+def test_every_compiled_function_of_the_project_compiles_under_its_lock():
     """A plain ``njit(cache=True)`` would bring numba's cross-process cache race back."""
     dispatchers = {}
     for package in PACKAGES:
@@ -42,31 +44,56 @@ def test_every_compiled_function_of_the_project_compiles_under_the_cache_lock():
                     dispatchers[f"{info.name}.{name}"] = value
     assert len(dispatchers) >= 30  # the kernels of steering, planning, physics and the rig
     unlocked = [name for name, d in dispatchers.items()
-                if not getattr(d, "compiles_under_cache_lock", False)]
+                if not getattr(d, "compiles_under_lock", False)]
     assert unlocked == []
 
 
-def test_a_compilation_waits_while_another_process_holds_the_lock(tmp_path, monkeypatch):
+def test_a_compilation_waits_while_another_process_compiles_that_function(tmp_path, monkeypatch):
     (tmp_path / "lock_probe.py").write_text(
         "from numerics.compiled import cached_njit\n\n"
         "@cached_njit()\n"
         "def doubled_sum(a):\n"
-        "    return 2.0 * a.sum()\n")
+        "    return 2.0 * a.sum()\n\n"
+        "@cached_njit()\n"
+        "def halved_sum(a):\n"
+        "    return 0.5 * a.sum()\n\n"
+        "@cached_njit()\n"
+        "def tripled_sum(a):\n"
+        "    return 3.0 * a.sum()\n\n"
+        "@cached_njit()\n"
+        "def sextupled_sum(a):\n"
+        "    return 2.0 * tripled_sum(a)\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     probe = importlib.import_module("lock_probe")
+    assert lock_name(probe.doubled_sum) != lock_name(probe.halved_sum)
     results = []
     caller = threading.Thread(target=lambda: results.append(probe.doubled_sum(np.ones(3))))
-    with lock_held_by_another_process():
+    with lock_held_by_another_process(probe.doubled_sum):
         caller.start()
         time.sleep(3.0)  # compiling and saving this function alone takes well under that
-        assert caller.is_alive() and not list(tmp_path.glob("__pycache__/*.nbi"))
+        assert caller.is_alive() and not list(tmp_path.glob("__pycache__/*doubled_sum*.nbi"))
+        # another function compiles meanwhile (the compile above holds only this process's
+        # thread lock while it waits, so the call goes through another process)
+        other = python(f"import sys; sys.path.insert(0, {str(tmp_path)!r})\n"
+                       "import numpy as np; from lock_probe import halved_sum\n"
+                       "print(halved_sum(np.ones(4)))\n", timeout=60)
+        assert other.returncode == 0 and other.stdout.split() == ["2.0"], other.stderr
+        assert caller.is_alive()
     caller.join(timeout=120)
     assert results == [6.0]
     assert list(tmp_path.glob("__pycache__/lock_probe.doubled_sum-*.nbi"))  # saved once free
-    assert LOCK_PATH.exists()
+    assert (LOCK_DIR / lock_name(probe.doubled_sum)).exists()
     # warm calls do not take the lock: they answer while another process holds it
-    with lock_held_by_another_process():
+    with lock_held_by_another_process(probe.doubled_sum):
         assert probe.doubled_sum(np.ones(4)) == 8.0
+    # a caller's compile waits for its callee's lock too (it compiles its callee inside)
+    caller = threading.Thread(target=lambda: results.append(probe.sextupled_sum(np.ones(3))))
+    with lock_held_by_another_process(probe.tripled_sum):
+        caller.start()
+        time.sleep(3.0)
+        assert caller.is_alive() and not list(tmp_path.glob("__pycache__/*tripled_sum*.nbi"))
+    caller.join(timeout=120)
+    assert results == [6.0, 18.0]
 
 
 def test_a_fork_server_loads_the_cached_kernels_once_for_every_run_it_forks():
@@ -92,7 +119,7 @@ def test_without_a_lock_file_compiling_goes_on_and_says_so_once(tmp_path):
         "def tripled_sum(a):\n"
         "    return 3.0 * a.sum()\n")
     probe = ("import pathlib, sys\nimport numpy as np\nimport numerics.compiled as compiled\n"
-             f"compiled.LOCK_PATH = pathlib.Path({str(tmp_path / 'missing' / 'x.lock')!r})\n"
+             f"compiled.LOCK_DIR = pathlib.Path({str(tmp_path / 'missing' / 'x.locks')!r})\n"
              f"sys.path.insert(0, {str(tmp_path)!r})\n"
              "from lock_probe_unlocked import tripled_sum\n"
              "print(tripled_sum(np.ones(3)), tripled_sum(np.ones(3, np.int64)))\n")
