@@ -15,17 +15,18 @@ from numerics.compiled import LOCK_DIR, lock_name
 from tests.conftest import python
 
 PACKAGES = ("numerics", "physics", "scenarios", "twin", "hardware", "analysis")
-# Holds a lock file (argv[1]) as compile_lock does until stdin closes; says "held" once it has it.
+# Holds lock files (argv[1:]) as compile_lock does until stdin closes; says "held" once it has them.
 HOLDER = ("import fcntl, os, sys\n"
-          "descriptor = os.open(sys.argv[1], os.O_RDONLY | os.O_CREAT, 0o600)\n"
-          "fcntl.flock(descriptor, fcntl.LOCK_EX)\n"
+          "for path in sys.argv[1:]:\n"
+          "    fcntl.flock(os.open(path, os.O_RDONLY | os.O_CREAT, 0o600), fcntl.LOCK_EX)\n"
           "print('held', flush=True); sys.stdin.read()\n")
 
 
 @contextmanager
-def lock_held_by_another_process(dispatcher):
+def locks_held_by_another_process(*dispatchers):
     LOCK_DIR.mkdir(mode=0o700, exist_ok=True)
-    with subprocess.Popen([sys.executable, "-c", HOLDER, str(LOCK_DIR / lock_name(dispatcher))],
+    paths = [str(LOCK_DIR / lock_name(d)) for d in dispatchers]
+    with subprocess.Popen([sys.executable, "-c", HOLDER, *paths],
                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) as holder:
         assert holder.stdout.readline() == "held\n"
         yield
@@ -68,32 +69,39 @@ def test_a_compilation_waits_while_another_process_compiles_that_function(tmp_pa
     assert lock_name(probe.doubled_sum) != lock_name(probe.halved_sum)
     results = []
     caller = threading.Thread(target=lambda: results.append(probe.doubled_sum(np.ones(3))))
-    with lock_held_by_another_process(probe.doubled_sum):
-        caller.start()
-        time.sleep(3.0)  # compiling and saving this function alone takes well under that
-        assert caller.is_alive() and not list(tmp_path.glob("__pycache__/*doubled_sum*.nbi"))
-        # another function compiles meanwhile (the compile above holds only this process's
-        # thread lock while it waits, so the call goes through another process)
-        other = python(f"import sys; sys.path.insert(0, {str(tmp_path)!r})\n"
-                       "import numpy as np; from lock_probe import halved_sum\n"
-                       "print(halved_sum(np.ones(4)))\n", timeout=60)
-        assert other.returncode == 0 and other.stdout.split() == ["2.0"], other.stderr
-        assert caller.is_alive()
-    caller.join(timeout=120)
-    assert results == [6.0]
+    importing = f"import sys; sys.path.insert(0, {str(tmp_path)!r})\nimport numpy as np\n"
+    # a caller's compile waits for its callee's lock too (it compiles its callee inside;
+    # another process, since this one's waiting compile holds its thread lock)
+    outer = subprocess.Popen([sys.executable, "-c", importing + "from lock_probe import sextupled_sum\n"
+                              "print('ready', flush=True); sys.stdin.readline()\n"
+                              "print(sextupled_sum(np.ones(3)))\n"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert outer.stdout.readline() == "ready\n"
+        with locks_held_by_another_process(probe.doubled_sum, probe.tripled_sum):
+            caller.start()
+            outer.stdin.write("call\n")
+            outer.stdin.flush()
+            # another function compiles meanwhile, in a process of its own
+            other = python(importing + "from lock_probe import halved_sum\n"
+                           "print(halved_sum(np.ones(4)))\n", timeout=60)
+            assert other.returncode == 0 and other.stdout.split() == ["2.0"], other.stderr
+            time.sleep(1.0)  # compiling and saving one of these takes well under that
+            assert caller.is_alive() and outer.poll() is None
+            assert not list(tmp_path.glob("__pycache__/*doubled_sum*.nbi"))
+            assert not list(tmp_path.glob("__pycache__/*tripled_sum*.nbi"))
+        caller.join(timeout=120)
+        assert results == [6.0]
+        answer, _ = outer.communicate(timeout=120)
+        assert outer.returncode == 0 and answer.split() == ["18.0"]
+    finally:
+        outer.kill()
+        outer.wait()
     assert list(tmp_path.glob("__pycache__/lock_probe.doubled_sum-*.nbi"))  # saved once free
     assert (LOCK_DIR / lock_name(probe.doubled_sum)).exists()
     # warm calls do not take the lock: they answer while another process holds it
-    with lock_held_by_another_process(probe.doubled_sum):
+    with locks_held_by_another_process(probe.doubled_sum):
         assert probe.doubled_sum(np.ones(4)) == 8.0
-    # a caller's compile waits for its callee's lock too (it compiles its callee inside)
-    caller = threading.Thread(target=lambda: results.append(probe.sextupled_sum(np.ones(3))))
-    with lock_held_by_another_process(probe.tripled_sum):
-        caller.start()
-        time.sleep(3.0)
-        assert caller.is_alive() and not list(tmp_path.glob("__pycache__/*tripled_sum*.nbi"))
-    caller.join(timeout=120)
-    assert results == [6.0, 18.0]
 
 
 def test_a_fork_server_loads_the_cached_kernels_once_for_every_run_it_forks():
