@@ -34,7 +34,7 @@ settings.load_profile("reproducible")
 
 from tests import forked_cli
 from twin.registry import Movers
-from twin.steering import kinematics_step
+from twin.steering import kinematics_ticks
 
 
 def oemtwin(*args, timeout=900, cwd=None, env=None, fresh=False):
@@ -127,8 +127,11 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.xdist_group(root(shared[0])))
 
 
+NO_POSES_OUT, NO_THETAS_OUT = np.empty((1, 0, 2)), np.empty((1, 0))  # a tick that reports no pose
+
+
 class Sim:
-    """A tiny harness around the kinematics kernel: one map, some movers."""
+    """A tiny harness around the kinematics kernel, one tick a step: one map, some movers."""
 
     def __init__(self, movers: Movers, clearance_um: np.ndarray, resolution_um: float,
                  dt_s: float = 0.002, box: np.ndarray | None = None, seed: int = 0,
@@ -147,11 +150,11 @@ class Sim:
         m = self.m
         self.draws[:] = self.rng.uniform(-1, 1, self.draws.shape)
         before_um = m.pos.copy()
-        kinematics_step(self.dt, m.pos, m.theta, m.vel, m.omega, m.acc, m.a_max, m.s_max,
-                        m.alpha_max, m.omega_max, m.radius, m.kind, m.enabled, m.bounded, self.box,
-                        m.allow_reverse, m.paths, m.path_len, m.path_node, m.path_radius,
-                        self.clearance, self.res, self.slack_um, self.draws, 0, wander_rate,
-                        wander_rate * 1e3, wander_strength)
+        kinematics_ticks(1, self.dt, m.pos, m.theta, m.vel, m.omega, m.acc, m.a_max, m.s_max,
+                         m.alpha_max, m.omega_max, m.radius, m.kind, m.enabled, m.bounded, self.box,
+                         m.allow_reverse, m.paths, m.path_len, m.path_node, m.path_radius,
+                         self.clearance, self.res, self.slack_um, self.draws, 0, wander_rate,
+                         wander_rate * 1e3, wander_strength, NO_POSES_OUT, NO_THETAS_OUT)
         self.travelled_um += np.hypot(*(m.pos - before_um).T)
 
 

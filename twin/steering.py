@@ -239,30 +239,6 @@ def _gather_neighbours(i, px, py, reach_max, pos, radius, stop_um, grid_x0, grid
 
 
 @cached_njit(nogil=True, error_model="numpy")
-def kinematics_step(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius,
-                    kind, enabled, bounded, box, allow_reverse, paths, path_len, path_node,
-                    path_radius, clear_map, res, slack_um, wander_draws, draw_index,
-                    wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2):
-    """Advance every enabled object by one tick of ``dt`` seconds, in place.
-
-    OEM light patterns (kind 0) use obstacle-avoidance(path-following); moving
-    obstacles (kind 1) use obstacle-avoidance(wander). ``bounded`` objects stay
-    inside ``box`` (the projector operating space); a bounded object outside it
-    cannot be moved and waits. ``wander_draws[i, draw_index]`` holds three
-    uniform(-1, 1) draws for object i this tick; w_r applies to angles (rad) and to
-    magnitudes (um/s^2), as in the paper. ``clear_map`` (um, float32, pixels of ``res`` um) is
-    the static clearance, ``slack_um`` its :attr:`~twin.mapping.LabeledMap.lipschitz_slack_um`
-    (inf: no promise). Returns nothing.
-    """
-    speed_um_s = _speeds(vel)
-    _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, radius, kind,
-          enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
-          res, slack_um, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2,
-          wander_strength_um_s2, speed_um_s, _neighbour_grid(dt, pos, radius, a_max, s_max,
-                                                             speed_um_s, 1))
-
-
-@cached_njit(nogil=True, error_model="numpy")
 def _speeds(vel):
     speed_um_s = np.empty(vel.shape[0])
     for j in range(vel.shape[0]):
@@ -275,7 +251,7 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
           enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
           res, slack_um, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2,
           wander_strength_um_s2, speed_um_s, grid):
-    """:func:`kinematics_step`, given ``speed_um_s`` = |vel| of every object, which it updates to
+    """One tick of :func:`kinematics_ticks`, given ``speed_um_s`` = |vel| of every object, which it updates to
     the new velocities' (a run of ticks computes each speed once: the hypot it had anyway), and
     a :func:`_neighbour_grid` good for this tick."""
     n = pos.shape[0]
@@ -430,9 +406,19 @@ def kinematics_ticks(count, dt, pos, theta, vel, omega, acc, a_max, s_max, alpha
                      radius, kind, enabled, bounded, box, allow_reverse, paths, path_len,
                      path_node, path_radius, clear_map, res, slack_um, wander_draws, first_draw,
                      wander_rate_rad, wander_rate_um_s2, wander_strength_um_s2, pos_out, theta_out):
-    """``count`` consecutive :func:`kinematics_step` ticks (draws ``first_draw`` onward), in
-    place; after tick t the first ``len(pos_out[t])`` objects' poses go to ``pos_out[t]`` and
-    ``theta_out[t]``. One call for a run of ticks saves the 500 Hz loop's per-call overhead."""
+    """Advance every enabled object by ``count`` ticks of ``dt`` seconds each, in place; after
+    tick t the first ``len(pos_out[t])`` objects' poses go to ``pos_out[t]`` and
+    ``theta_out[t]``. One call for a run of ticks saves the 500 Hz loop's per-call overhead.
+
+    OEM light patterns (kind 0) use obstacle-avoidance(path-following); moving
+    obstacles (kind 1) use obstacle-avoidance(wander). ``bounded`` objects stay
+    inside ``box`` (the projector operating space); a bounded object outside it
+    cannot be moved and waits. ``wander_draws[i, first_draw + t]`` holds three
+    uniform(-1, 1) draws for object i at tick t; w_r applies to angles (rad) and to
+    magnitudes (um/s^2), as in the paper. ``clear_map`` (um, float32, pixels of ``res`` um) is
+    the static clearance, ``slack_um`` its :attr:`~twin.mapping.LabeledMap.lipschitz_slack_um`
+    (inf: no promise). Returns nothing.
+    """
     n_out = pos_out.shape[1]
     speed_um_s = _speeds(vel)
     grid = _neighbour_grid(dt, pos, radius, a_max, s_max, speed_um_s, min(GRID_TICKS, count))
