@@ -44,6 +44,8 @@ LOCK_DIR = Path(tempfile.gettempdir()) / f"oemtwin-numba-cache-{getattr(os, 'get
 _DISPATCHERS: list[Dispatcher] = []  # every cached_njit function, in definition order
 _process_lock = threading.RLock()  # file locks are per process: threads nest through this
 _held: dict[str, list[int]] = {}  # lock file name -> [descriptor, depth] in this process
+_index_seen: dict[int, tuple[int, int, int]] = {}  # id(dispatcher) -> its cache index's
+# (mtime_ns, size, inode) when this process last loaded it
 
 
 def lock_name(dispatcher: Dispatcher) -> str:
@@ -59,8 +61,9 @@ def lock_name(dispatcher: Dispatcher) -> str:
 
 
 @contextmanager
-def compile_lock(dispatcher: Dispatcher) -> Iterator[None]:
-    """Hold ``dispatcher``'s compile lock (re-entrant within a process)."""
+def compile_lock(dispatcher: Dispatcher, wait: bool = True) -> Iterator[None]:
+    """Hold ``dispatcher``'s compile lock (re-entrant within a process); with ``wait`` False,
+    raise BlockingIOError at once if another process holds it."""
     name = lock_name(dispatcher)
     with _process_lock:
         held = _held.get(name)
@@ -68,7 +71,7 @@ def compile_lock(dispatcher: Dispatcher) -> Iterator[None]:
             descriptor = _open_lock(name)
             if descriptor >= 0:
                 try:
-                    fcntl.flock(descriptor, fcntl.LOCK_EX)
+                    fcntl.flock(descriptor, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
                 except BaseException:
                     os.close(descriptor)
                     raise
@@ -138,22 +141,51 @@ def cached_njit(**options: Any) -> Callable[[F], F]:
     return decorate
 
 
-def load_cached_overloads() -> int:
+def load_cached_overloads(*, changed_only: bool = False) -> int:
     """Load into this process every overload that numba's cache holds, for this machine, of
     every :func:`cached_njit` function defined so far; returns how many. A process that
     forks workers calls it once, so that no worker loads them again (about half a second a
-    run); nothing is compiled that the cache does not list."""
+    run); nothing is compiled that the cache does not list.
+
+    With ``changed_only``, only the functions whose cache index changed since this process
+    last loaded it (a stat a function: cheap enough before every fork), and none that
+    another process is compiling at the moment (it is looked at again the next time)."""
     loaded = 0
     for dispatcher in _DISPATCHERS:
+        try:
+            cache_file = dispatcher._cache._cache_file  # type: ignore[attr-defined]
+            index_stat = os.stat(cache_file._index_path)
+        except (AttributeError, OSError):  # not cached (yet)
+            continue
+        stamp = (index_stat.st_mtime_ns, index_stat.st_size, index_stat.st_ino)
+        if changed_only and _index_seen.get(id(dispatcher)) == stamp:
+            continue
         magic = dispatcher.targetctx.codegen().magic_tuple()  # type: ignore[attr-defined]
         try:
-            with compile_lock(dispatcher):
-                index = dispatcher._cache._cache_file._load_index()  # type: ignore[attr-defined]
-            for key in index:
-                signature, machine = key[0], key[1]
-                if machine == magic:  # a cache shared with other CPUs lists theirs too
-                    dispatcher.compile(signature)
-                    loaded += 1
+            with compile_lock(dispatcher, wait=not changed_only):
+                for key in cache_file._load_index():
+                    signature, machine = key[0], key[1]
+                    if machine == magic:  # a cache shared with other CPUs lists theirs too
+                        dispatcher.compile(signature)
+                        loaded += 1
+            _index_seen[id(dispatcher)] = stamp
+        except BlockingIOError:  # being compiled elsewhere: the next call looks again
+            continue
         except Exception:  # noqa: BLE001, S112 -- a head start only: an entry that does not
             continue  # load here is loaded, compiled or reported by the run that calls it
     return loaded
+
+
+def load_cached_overloads_before_each_fork() -> None:
+    """From now on, before each fork of this process, load what numba's cache has gained
+    since (:func:`load_cached_overloads` ``changed_only``), so that every child starts with
+    it in memory: a fork server started on a cold cache would otherwise hand each child
+    only what was cached at its start, and each child would load the rest itself. The
+    children do not look again before forks of their own."""
+    server_pid = os.getpid()
+
+    def before_fork() -> None:
+        if os.getpid() == server_pid:
+            load_cached_overloads(changed_only=True)
+
+    os.register_at_fork(before=before_fork)

@@ -120,6 +120,44 @@ def test_a_fork_server_loads_the_cached_kernels_once_for_every_run_it_forks():
     assert before == 0 and loaded >= 1 and after >= 1
 
 
+def test_a_fork_server_loads_before_each_fork_what_the_cache_gained_since_it_started(tmp_path):
+    """A fork server started on a cold cache: a kernel that another process compiled later is
+    in every child forked after that, loaded once in the server; while another process holds
+    its lock, a fork does not wait for it."""
+    (tmp_path / "refresh_probe.py").write_text(
+        "from numerics.compiled import cached_njit\n\n"
+        "@cached_njit()\n"
+        "def summed(a):\n"
+        "    return a.sum()\n")
+    server = (f"import os, subprocess, sys\nsys.path.insert(0, {str(tmp_path)!r})\n"
+              "import numpy as np\n"
+              "from numerics.compiled import LOCK_DIR, lock_name, load_cached_overloads, "
+              "load_cached_overloads_before_each_fork\n"
+              "from refresh_probe import summed\n"
+              "load_cached_overloads()\n"
+              "load_cached_overloads_before_each_fork()\n"
+              "def fork():\n"
+              "    pid = os.fork()\n"
+              "    if pid == 0:\n"
+              "        os._exit(10 + len(summed.overloads))\n"
+              "    return os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) - 10\n"
+              "counts = [len(summed.overloads), fork()]\n"
+              "subprocess.run([sys.executable, '-c', 'import sys; sys.path.insert(0, sys.argv[1]); "
+              "import numpy as np; from refresh_probe import summed; summed(np.ones(2))', "
+              "sys.argv[1]], check=True)\n"
+              "holder = subprocess.Popen([sys.executable, '-c', sys.argv[2], "
+              "str(LOCK_DIR / lock_name(summed))], stdin=subprocess.PIPE, "
+              "stdout=subprocess.PIPE, text=True)\n"
+              "assert holder.stdout.readline() == 'held\\n'\n"
+              "counts.append(fork())  # compiled elsewhere meanwhile: not waited for\n"
+              "holder.stdin.close(); holder.wait()\n"
+              "counts += [fork(), fork(), len(summed.overloads)]\n"
+              "print(*counts)\n")
+    result = python(server, str(tmp_path), HOLDER, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["0", "0", "0", "1", "1", "1"]
+
+
 def test_without_a_lock_file_compiling_goes_on_and_says_so_once(tmp_path):
     (tmp_path / "lock_probe_unlocked.py").write_text(
         "from numerics.compiled import cached_njit\n\n"
