@@ -108,7 +108,7 @@ def _capture(pattern_xy: np.ndarray, pattern_theta: np.ndarray, radius: float, o
                 oem_xy[oem, 0], oem_xy[oem, 1] = pattern_xy[p, 0], pattern_xy[p, 1]
                 oem_theta[oem] = pattern_theta[p]
         return
-    for p in np.argsort(nearest_gap, kind="mergesort"):
+    for p in stable_order(nearest_gap):
         oem = 0
         for i in range(1, n):
             if gaps[i, p] < gaps[oem, p]:
@@ -119,6 +119,21 @@ def _capture(pattern_xy: np.ndarray, pattern_theta: np.ndarray, radius: float, o
             oem_xy[oem, 0], oem_xy[oem, 1] = pattern_xy[p, 0], pattern_xy[p, 1]
             oem_theta[oem] = pattern_theta[p]
             gaps[oem, :] = np.inf
+
+
+@cached_njit()
+def stable_order(values: np.ndarray) -> np.ndarray:
+    """``np.argsort(values, kind="stable")`` of a short 1-D array (ties keep their order).
+    An insertion sort: numba compiles numpy's stable argsort in about 1.6 s more, which every
+    process pays on a cold cache, for the few patterns of one show."""
+    order = np.empty(values.shape[0], np.int64)
+    for p in range(values.shape[0]):
+        k = p
+        while k > 0 and values[order[k - 1]] > values[p]:
+            order[k] = order[k - 1]
+            k -= 1
+        order[k] = p
+    return order
 
 
 def place_discs(

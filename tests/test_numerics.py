@@ -6,6 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from numerics.pairwise import pairwise_sum
+from physics.world import stable_order
 from tests.conftest import oem_movers
 from twin.planning.planner import path_length_um
 from twin.registry import MAX_PATH_NODES
@@ -16,6 +17,14 @@ def test_pairwise_sum_rounds_as_numpy_does():
     for n in [*range(300), 1000, 1023, 4097]:
         a = rng.normal(size=n) * rng.uniform(0, 1e6, n)
         assert pairwise_sum(a) == np.add.reduce(a), n
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.sampled_from([0.0, 1.5, 2.0, np.inf]) | st.floats(0.0, 1e4), max_size=60))
+def test_the_captures_stable_order_is_numpys_stable_argsort(gaps):
+    """Patterns that reach for one OEM are served in this order (ties: in their own order)."""
+    values = np.array(gaps, float)
+    assert np.array_equal(stable_order(values), np.argsort(values, kind="stable"))
 
 
 @settings(max_examples=200, deadline=None)
