@@ -314,8 +314,9 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
         adx, ady = _clamp2(adx, ady, amax)
         # ---- neighbours that the look-ahead could reach ----
         reach_max = s_max[i] * s_max[i] / (2.0 * amax) + s_max[i] * dt + 2.0 * radius[i]
-        count = _gather_neighbours(i, px, py, reach_max, pos, radius, stop_um, grid_x0, grid_y0,
-                                   cell_um, columns, starts, order, neighbours)
+        # np.int64: numba would also compile the look-ahead for a Literal[int](0) count
+        count = np.int64(_gather_neighbours(i, px, py, reach_max, pos, radius, stop_um, grid_x0,
+                                            grid_y0, cell_um, columns, starts, order, neighbours))
         # ---- rotate before moving when at rest (III-H) ----
         ax, ay = adx, ady
         desired_theta = theta[i]
