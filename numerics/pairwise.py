@@ -14,7 +14,7 @@ from numerics.compiled import cached_njit
 
 
 @cached_njit()
-def _pairwise_block(a: np.ndarray, start: int | np.int64, count: int) -> float:
+def _pairwise_block(a: np.ndarray, start: int, count: int) -> float:
     """numpy's pairwise sum of at most 128 terms: in order below 8, else 8 running sums."""
     if count < 8:
         total = 0.0
@@ -41,7 +41,8 @@ def pairwise_sum(a: np.ndarray) -> float:
     of at most 128 terms, and past that the two halves (the first a multiple of 8) added.
     numpy recurses; this walks the same tree with a stack (numba caches no recursion)."""
     if len(a) <= 128:
-        return _pairwise_block(a, np.int64(0), len(a))  # np.int64: no Literal[int](0) specialisation to compile
+        # np.int64: numba would compile another specialisation for a Literal[int](0)
+        return _pairwise_block(a, np.int64(0), len(a))  # type: ignore[arg-type]
     depth = 64
     starts = np.empty(depth, np.int64)
     counts = np.empty(depth, np.int64)
