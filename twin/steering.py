@@ -251,9 +251,9 @@ def _tick(dt, pos, theta, vel, omega, acc, a_max, s_max, alpha_max, omega_max, r
           enabled, bounded, box, allow_reverse, paths, path_len, path_node, path_radius, clear_map,
           res, slack_um, wander_draws, draw_index, wander_rate_rad, wander_rate_um_s2,
           wander_strength_um_s2, speed_um_s, grid):
-    """One tick of :func:`kinematics_ticks`, given ``speed_um_s`` = |vel| of every object, which it updates to
-    the new velocities' (a run of ticks computes each speed once: the hypot it had anyway), and
-    a :func:`_neighbour_grid` good for this tick."""
+    """One tick of :func:`kinematics_ticks`, given ``speed_um_s`` = |vel| of every object,
+    which it updates to the new velocities' (a run of ticks computes each speed once: the hypot
+    it had anyway), and a :func:`_neighbour_grid` good for this tick."""
     n = pos.shape[0]
     neighbours = np.empty(n, np.int64)
     stop_um = np.empty(n)
