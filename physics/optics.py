@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from scenarios.lens import distort_normalised
+from scenarios.lens import distort_normalised, undistorted_pixel_grid
 from scenarios.rig import ProjectorGeometry, read_only
 
 
@@ -127,20 +127,20 @@ class CameraModel:
 
         The renderer draws in undistorted coordinates and samples through this grid. A
         function of the model alone, kept for the last two models asked (a run's rig and its
-        calibration's copy are the same camera: 4 million points through OpenCV once).
+        calibration's copy are the same camera: 4 million points undistorted once).
         """
         return _undistortion_grid_px(self)
 
 
 @functools.lru_cache(maxsize=2)
 def _undistortion_grid_px(camera: CameraModel) -> np.ndarray:
-    u, v = np.meshgrid(np.arange(camera.width_px, dtype=np.float32),
-                       np.arange(camera.height_px, dtype=np.float32))
-    grid = np.stack([u, v], axis=2).reshape(-1, 1, 2)
     if np.any(camera.dist_coeffs):
-        grid = cv2.undistortPoints(grid, camera.camera_matrix, camera.dist_coeffs,
-                                   P=camera.camera_matrix).astype(np.float32)
-    out = grid.reshape(camera.height_px, camera.width_px, 2)
+        out = undistorted_pixel_grid(camera.width_px, camera.height_px, camera.camera_matrix,
+                                     camera.dist_coeffs)
+    else:
+        u, v = np.meshgrid(np.arange(camera.width_px, dtype=np.float32),
+                           np.arange(camera.height_px, dtype=np.float32))
+        out = np.stack([u, v], axis=2)
     out.setflags(write=False)
     return out
 

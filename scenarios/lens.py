@@ -6,6 +6,12 @@ no translation, to the bit (its arithmetic in the same order; checked against Op
 millions of points with random coefficients), in one compiled loop: OpenCV's general routine
 took 0.3 s for the 600,000 map pixels under one camera field, and the loop computes such a
 sampling grid at every new stage position.
+
+:func:`undistorted_pixel_grid` is ``cv2.undistortPoints`` (its default five fixed-point
+steps, ``P`` the camera matrix) of every pixel of a sensor, to the bit likewise
+(``tests/test_render.py``), compiled so that the steps run on whole rows at once: OpenCV
+takes a point at a time, 0.35 s for a 2048 x 2048 sensor, and every simulated camera (each
+run's rig, its calibration's copy, each frame of a data set) starts with such a grid.
 """
 
 from __future__ import annotations
@@ -48,3 +54,64 @@ def _distort(xy, k1, k2, p1, p2, k3, fx, fy, cx, cy, out):
         cdist = 1 + k1 * r2 + k2 * r4 + k3 * r6
         out[i, 0] = (x * cdist + p1 * a1 + p2 * a2) * fx + cx
         out[i, 1] = (y * cdist + p1 * a3 + p2 * a1) * fy + cy
+
+
+def undistorted_pixel_grid(width_px: int, height_px: int, camera_matrix: np.ndarray,
+                           dist_coeffs: np.ndarray) -> np.ndarray:
+    """Where each observed pixel (u, v) lies undistorted: (height, width, 2) float32 pixels,
+    ``cv2.undistortPoints(pixels, camera_matrix, dist_coeffs, P=camera_matrix)`` bit for bit."""
+    k = np.asarray(dist_coeffs, float).ravel()
+    if len(k) > 5 and np.any(k[5:]):  # a rational or thin-prism model: OpenCV's own routine
+        u, v = np.meshgrid(np.arange(width_px, dtype=np.float32),
+                           np.arange(height_px, dtype=np.float32))
+        grid = cv2.undistortPoints(np.stack([u, v], axis=2).reshape(-1, 1, 2), camera_matrix, k,
+                                   P=camera_matrix)
+        return grid.astype(np.float32).reshape(height_px, width_px, 2)
+    twelve = np.zeros(12)
+    twelve[:min(len(k), 5)] = k[:5]
+    return _undistort_grid(int(width_px), int(height_px),
+                           np.ascontiguousarray(camera_matrix, float), twelve, _UNDISTORT_STEPS)
+
+
+_UNDISTORT_STEPS = 5  # cv2.undistortPoints without criteria: TermCriteria(COUNT, 5, 0.01)
+
+
+@cached_njit(nogil=True, error_model="numpy")
+def _undistort_grid(width, height, p, k, steps):
+    # OpenCV's cvUndistortPointsInternal with R = I and P the camera matrix: the tilt matrix
+    # of zero tilt is the identity and leaves the (finite) start points as they are; a point
+    # whose radial factor turns negative (the polynomial folds) is put back at its start
+    # point and left there. Row by row, a step over the whole row at a time, so that the
+    # compiler keeps four points in flight (error_model="numpy": IEEE division, as in C).
+    fx, fy, cx, cy = p[0, 0], p[1, 1], p[0, 2], p[1, 2]
+    ifx, ify = 1.0 / fx, 1.0 / fy
+    k0, k1, k2, k3, k4, k5 = k[0], k[1], k[2], k[3], k[4], k[5]
+    k6, k7, k8, k9, k10, k11 = k[6], k[7], k[8], k[9], k[10], k[11]
+    out = np.empty((height, width, 2), np.float32)
+    x, y = np.empty(width), np.empty(width)
+    x0, y0 = np.empty(width), np.empty(width)
+    folded = np.empty(width)  # 1.0 once a step found a negative radial factor (a flag)
+    for row in range(height):
+        v = (np.float64(row) - cy) * ify
+        for col in range(width):
+            x0[col] = x[col] = (np.float64(col) - cx) * ifx
+            y0[col] = y[col] = v
+            folded[col] = 0.0
+        for _ in range(steps):
+            for col in range(width):
+                xc, yc = x[col], y[col]
+                r2 = xc * xc + yc * yc
+                icdist = (1 + ((k7 * r2 + k6) * r2 + k5) * r2) / (1 + ((k4 * r2 + k1) * r2 + k0) * r2)
+                folded[col] = max(folded[col], 1.0 if icdist < 0 else 0.0)
+                delta_x = 2 * k2 * xc * yc + k3 * (r2 + 2 * xc * xc) + k8 * r2 + k9 * r2 * r2
+                delta_y = k2 * (r2 + 2 * yc * yc) + 2 * k3 * xc * yc + k10 * r2 + k11 * r2 * r2
+                x[col] = (x0[col] - delta_x) * icdist
+                y[col] = (y0[col] - delta_y) * icdist
+        for col in range(width):
+            xc, yc = (x0[col], y0[col]) if folded[col] > 0.0 else (x[col], y[col])
+            xx = p[0, 0] * xc + p[0, 1] * yc + p[0, 2]
+            yy = p[1, 0] * xc + p[1, 1] * yc + p[1, 2]
+            ww = 1.0 / (p[2, 0] * xc + p[2, 1] * yc + p[2, 2])
+            out[row, col, 0] = np.float32(xx * ww)
+            out[row, col, 1] = np.float32(yy * ww)
+    return out

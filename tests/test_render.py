@@ -5,6 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hardware.simulated import SimulatedRig
 from scenarios import load_scenario
@@ -240,3 +242,42 @@ def test_the_products_table_holds_opencvs_product_of_every_pixel_wherever_it_lie
     for x0, x1 in ((0, 301), (3, 4), (5, 22), (17, 80), (290, 301)):
         crop = cv2.multiply(levels[:, x0:x1], gain[:, x0:x1], scale=exposure_gain / 255.0)
         assert np.array_equal(products[levels[:, x0:x1], gain[:, x0:x1]], crop), (x0, x1)
+
+
+def _opencv_undistorted_grid(width: int, height: int, camera_matrix: np.ndarray,
+                             dist_coeffs: np.ndarray) -> np.ndarray:
+    u, v = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+    grid = np.stack([u, v], axis=2).reshape(-1, 1, 2)
+    return cv2.undistortPoints(grid, camera_matrix, dist_coeffs, P=camera_matrix).reshape(
+        height, width, 2)
+
+
+@settings(max_examples=60, deadline=None)
+@given(width=st.integers(1, 97), height=st.integers(1, 61),
+       focal=st.floats(0.3, 3.0), centre=st.tuples(st.floats(-0.2, 1.2), st.floats(-0.2, 1.2)),
+       radial=st.tuples(st.floats(-4.0, 4.0), st.floats(-4.0, 4.0), st.floats(-4.0, 4.0)),
+       tangential=st.tuples(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05)))
+def test_the_undistortion_grid_is_opencvs_bit_for_bit(width, height, focal, centre, radial,
+                                                      tangential):
+    """Any sensor, any five coefficients: strong ones fold the polynomial (a negative radial
+    factor, where OpenCV puts the point back where it started) and overflow to inf or nan."""
+    from scenarios.lens import undistorted_pixel_grid
+
+    matrix = np.array([[focal * width, 0.0, centre[0] * width],
+                       [0.0, focal * width, centre[1] * height], [0.0, 0.0, 1.0]])
+    k1, k2, k3 = radial
+    coefficients = np.array([k1, k2, *tangential, k3])
+    ours = undistorted_pixel_grid(width, height, matrix, coefficients)
+    theirs = _opencv_undistorted_grid(width, height, matrix, coefficients)
+    assert ours.dtype == np.float32 and ours.shape == (height, width, 2)
+    assert ours.tobytes() == theirs.tobytes()
+
+
+def test_a_drawn_rigs_undistortion_grid_is_opencvs_over_the_whole_sensor():
+    """The simulated camera's grid of paper-on-device's rig (2048 x 2048, k1, k2, p1, p2)."""
+    camera = SimulatedRig(load_scenario("paper-on-device"), 3, clock_s=lambda: 0.0).optics.camera
+    assert np.any(camera.dist_coeffs[:4])
+    grid = camera.undistortion_grid_px()
+    theirs = _opencv_undistorted_grid(camera.width_px, camera.height_px, camera.camera_matrix,
+                                      camera.dist_coeffs)
+    assert grid.tobytes() == theirs.tobytes() and not grid.flags.writeable
