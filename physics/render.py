@@ -140,7 +140,9 @@ class BrightfieldRenderer:
         self._grid = camera.undistortion_grid_px()
         h, w = camera.height_px, camera.width_px
         cx, cy = camera.principal_px
-        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        # a column and a row, broadcast: the same float32 values as full coordinate grids
+        yy = np.arange(h, dtype=np.float32)[:, None]
+        xx = np.arange(w, dtype=np.float32)[None, :]
         r2 = ((xx - cx) ** 2 + (yy - cy) ** 2) / (cx**2 + cy**2)
         self._gain = np.clip(255.0 * (1.0 - vignetting * r2), 0, 255).astype(np.uint8)
         full_scale = 2**bit_depth - 1

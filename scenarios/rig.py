@@ -34,27 +34,32 @@ def _rotation(theta_rad: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-@cached_njit(nogil=True)
+@cached_njit(nogil=True, error_model="numpy")
 def _undistort(undone: np.ndarray, half_x: float, half_y: float, k1: float, steps: int
                ) -> np.ndarray:
     """The fixed point rel = undone - (distort(rel) - rel), ``steps`` steps from undone (|k1|
     << 1: it contracts by about 3 k1 a step). Point by point, the operations of
     :meth:`ProjectorGeometry._distort` on whole arrays (the same bits), without a pass over
-    memory per operation: a full camera grid is 4 million points. A point whose step changes
-    nothing has reached what every further step gives (a step depends on the point alone), so
-    it stops there: the result of all ``steps``, bit for bit, in about half of them."""
+    memory per operation: a full camera grid is 4 million points. Each step runs over a block
+    of points at once, so that the compiler keeps four in flight (error_model="numpy": IEEE
+    division, as numpy's); a point that has reached its fixed point stays there (a step
+    depends on the point alone), so all ``steps`` are the result of stopping there."""
+    n = undone.shape[0]
     out = np.empty_like(undone)
-    for i in range(undone.shape[0]):
-        ux, uy = undone[i, 0], undone[i, 1]
-        rx, ry = ux, uy
+    block = 1024
+    rx, ry = np.empty(block), np.empty(block)
+    for first in range(0, n, block):
+        m = min(block, n - first)
+        for i in range(m):
+            rx[i], ry[i] = undone[first + i, 0], undone[first + i, 1]
         for _ in range(steps):
-            qx, qy = rx / half_x, ry / half_y
-            factor = 1.0 + k1 * ((qx * qx + qy * qy) / 2.0)
-            nx, ny = ux - (rx * factor - rx), uy - (ry * factor - ry)
-            if nx == rx and ny == ry:
-                break
-            rx, ry = nx, ny
-        out[i, 0], out[i, 1] = rx, ry
+            for i in range(m):
+                ux, uy = undone[first + i, 0], undone[first + i, 1]
+                qx, qy = rx[i] / half_x, ry[i] / half_y
+                factor = 1.0 + k1 * ((qx * qx + qy * qy) / 2.0)
+                rx[i], ry[i] = ux - (rx[i] * factor - rx[i]), uy - (ry[i] * factor - ry[i])
+        for i in range(m):
+            out[first + i, 0], out[first + i, 1] = rx[i], ry[i]
     return out
 
 
