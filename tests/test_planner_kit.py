@@ -48,8 +48,8 @@ def test_grid_astar_is_the_oracle_on_the_kit_s_problems() -> None:
     (broken.IgnoresMovingObstacles, "paths", "obstacle disc"),
 ])
 def test_a_broken_planner_is_caught_with_a_shrunk_counterexample(planner, check, symptom) -> None:
-    with pytest.raises(PlannerCheckFailed) as caught:
-        check_planner(planner, examples=200)
+    with pytest.raises(PlannerCheckFailed) as caught:  # the check that should catch it, alone
+        check_planner(planner, examples=200, checks=(check,))
     failure = caught.value
     assert failure.check == check and any(symptom in p for p in failure.problems), failure.problems
     counterexample = failure.counterexample
