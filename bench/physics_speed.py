@@ -33,8 +33,12 @@ def main() -> None:
     world = DepWorld(device, oems, np.zeros(10), 200.0, params, rng, rng.uniform(1, 1.6, 10),
                      free=free)
     steps = int(args.seconds / params.step_s)
+    # One step first, untimed: it loads the compiled kernels (about a second), which a run
+    # pays once at its start, not per step.
+    world.show_patterns(oems, np.zeros(10), 125.0)
+    world.advance_to(params.step_s)
     started = time.perf_counter()
-    for k in range(1, steps + 1):
+    for k in range(2, steps + 2):
         t = k * params.step_s
         world.show_patterns(oems + [40.0 * np.sin(0.2 * t), 0.0], np.zeros(10), 125.0)
         world.advance_to(t)
