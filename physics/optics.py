@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from scenarios.lens import distort_normalised, undistorted_pixel_grid
+from scenarios.lens import distort_normalised, pixel_coordinates, undistorted_pixel_grid
 from scenarios.rig import ProjectorGeometry, read_only
 
 
@@ -138,9 +138,7 @@ def _undistortion_grid_px(camera: CameraModel) -> np.ndarray:
         out = undistorted_pixel_grid(camera.width_px, camera.height_px, camera.camera_matrix,
                                      camera.dist_coeffs)
     else:
-        u, v = np.meshgrid(np.arange(camera.width_px, dtype=np.float32),
-                           np.arange(camera.height_px, dtype=np.float32))
-        out = np.stack([u, v], axis=2)
+        out = pixel_coordinates(camera.width_px, camera.height_px)
     out.setflags(write=False)
     return out
 

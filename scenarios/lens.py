@@ -56,24 +56,28 @@ def _distort(xy, k1, k2, p1, p2, k3, fx, fy, cx, cy, out):
         out[i, 1] = (y * cdist + p1 * a3 + p2 * a1) * fy + cy
 
 
+def pixel_coordinates(width_px: int, height_px: int) -> np.ndarray:
+    """Every pixel's own (u, v): (height, width, 2) float32."""
+    u, v = np.meshgrid(np.arange(width_px, dtype=np.float32), np.arange(height_px, dtype=np.float32))
+    return np.stack([u, v], axis=2)
+
+
+_UNDISTORT_STEPS = 5  # cv2.undistortPoints without criteria: TermCriteria(COUNT, 5, 0.01)
+
+
 def undistorted_pixel_grid(width_px: int, height_px: int, camera_matrix: np.ndarray,
                            dist_coeffs: np.ndarray) -> np.ndarray:
     """Where each observed pixel (u, v) lies undistorted: (height, width, 2) float32 pixels,
     ``cv2.undistortPoints(pixels, camera_matrix, dist_coeffs, P=camera_matrix)`` bit for bit."""
     k = np.asarray(dist_coeffs, float).ravel()
     if len(k) > 5 and np.any(k[5:]):  # a rational or thin-prism model: OpenCV's own routine
-        u, v = np.meshgrid(np.arange(width_px, dtype=np.float32),
-                           np.arange(height_px, dtype=np.float32))
-        grid = cv2.undistortPoints(np.stack([u, v], axis=2).reshape(-1, 1, 2), camera_matrix, k,
-                                   P=camera_matrix)
+        grid = cv2.undistortPoints(pixel_coordinates(width_px, height_px).reshape(-1, 1, 2),
+                                   camera_matrix, k, P=camera_matrix)
         return grid.astype(np.float32).reshape(height_px, width_px, 2)
     twelve = np.zeros(12)
     twelve[:min(len(k), 5)] = k[:5]
     return _undistort_grid(int(width_px), int(height_px),
                            np.ascontiguousarray(camera_matrix, float), twelve, _UNDISTORT_STEPS)
-
-
-_UNDISTORT_STEPS = 5  # cv2.undistortPoints without criteria: TermCriteria(COUNT, 5, 0.01)
 
 
 @cached_njit(nogil=True, error_model="numpy")
