@@ -70,12 +70,13 @@ def _grid_edges(a, b, cell_um, n_cols, n_rows):
     return counts, out
 
 
-@cached_njit(nogil=True)
-def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_rows, centres, reach,
-                            stamp):
+@cached_njit(nogil=True, error_model="numpy")
+def _edges_blocked_by_discs(segments, cell_start, cell_edges, cell_um, n_cols, n_rows, centres,
+                            reach, stamp):
     """Indices of edges passing closer than reach[d] to some centre[d] (each edge once), and
     after each disc d how many were found by then: ``ids[:upto[d]]`` are the edges that
-    discs 0 .. d block (each disc adds only edges that no earlier disc blocked)."""
+    discs 0 .. d block (each disc adds only edges that no earlier disc blocked). An edge is
+    a row of ``segments`` (:func:`_edge_segments`): one read of memory for each candidate."""
     found = np.empty(stamp.shape[0], np.int64)
     upto = np.empty(centres.shape[0], np.int64)
     count = 0
@@ -90,9 +91,9 @@ def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_row
                     e = cell_edges[k]
                     if stamp[e]:
                         continue
-                    dx, dy = b[e, 0] - a[e, 0], b[e, 1] - a[e, 1]
-                    length2 = dx * dx + dy * dy
-                    ox, oy = cx - a[e, 0], cy - a[e, 1]
+                    ax, ay, dx, dy = segments[e, 0], segments[e, 1], segments[e, 2], segments[e, 3]
+                    length2 = segments[e, 4]
+                    ox, oy = cx - ax, cy - ay
                     t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
                     ex, ey = ox - t * dx, oy - t * dy
                     if ex * ex + ey * ey < rr * rr:
@@ -103,6 +104,13 @@ def _edges_blocked_by_discs(a, b, cell_start, cell_edges, cell_um, n_cols, n_row
     for k in range(count):
         stamp[found[k]] = False
     return found[:count].copy(), upto
+
+
+def _edge_segments(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per edge a row (ax, ay, dx, dy, dx^2 + dy^2): what the disc test reads, computed once
+    with the arithmetic that it did per candidate (so the same bits)."""
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    return np.ascontiguousarray(np.column_stack([a[:, 0], a[:, 1], dx, dy, dx * dx + dy * dy]))
 
 
 @cached_njit(nogil=True)
@@ -283,7 +291,7 @@ class PRMStarPlanner:
             self.medial_fraction)
         self._tree = cKDTree(self.node_xy)
         a, b = self.node_xy[self.edges[:, 0]], self.node_xy[self.edges[:, 1]]
-        self._edge_a, self._edge_b = a, b
+        self._edge_segments = _edge_segments(a, b)
         self._edge_length = np.linalg.norm(b - a, axis=1)
         width_um, height_um = world.size_um
         self._cell_um = 200.0  # about a disc's reach: fewest candidates a query (150-300 alike)
@@ -334,7 +342,7 @@ class PRMStarPlanner:
         if len(self.edges) == 0 or len(discs.xy_um) == 0:
             return np.zeros(0, np.int64), np.zeros(len(discs.xy_um), np.int64)
         reach = np.asarray(discs.radius_um, float) + self.radius_um
-        return _edges_blocked_by_discs(self._edge_a, self._edge_b, self._cell_start,
+        return _edges_blocked_by_discs(self._edge_segments, self._cell_start,
                                        self._cell_edges, self._cell_um, self._grid_cols,
                                        self._grid_rows, np.ascontiguousarray(discs.xy_um, float),
                                        reach, self._stamp)
