@@ -74,6 +74,8 @@ def undistorted_pixel_grid(width_px: int, height_px: int, camera_matrix: np.ndar
         grid = cv2.undistortPoints(pixel_coordinates(width_px, height_px).reshape(-1, 1, 2),
                                    camera_matrix, k, P=camera_matrix)
         return grid.astype(np.float32).reshape(height_px, width_px, 2)
+    # OpenCV's twelve coefficients, the last seven zero here; the kernel keeps their terms, since
+    # a zero times an overflowed inf is nan in OpenCV's arithmetic too.
     twelve = np.zeros(12)
     twelve[:min(len(k), 5)] = k[:5]
     return _undistort_grid(int(width_px), int(height_px),
