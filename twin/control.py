@@ -44,7 +44,8 @@ class Controller:
                  module_fault: Callable[[str], None] | None = None) -> None:
         """``calibration``: what the loop takes for its camera, stage and projector (default:
         the scenario's nominal values). ``module_fault(name)``: called before each step of a
-        module (fault injection: it raises or stalls)."""
+        module that one of the scenario's faults names (fault injection: it raises or
+        stalls)."""
         self.scenario = scenario
         self.scheduler = scheduler
         self.progress = progress
@@ -158,7 +159,11 @@ class Controller:
             self.vision.close()
 
     def _with_faults(self, module: Any) -> Any:
-        if self.module_fault is None:
+        # The check is a no-op for a module that no fault names: such a module keeps its own
+        # steps, and with them its batches of ticks in simulated time (kinematics: a call a
+        # tick cost a debris run of smoke a quarter of its time).
+        if self.module_fault is None or not any(fault.module == module.name
+                                                for fault in self.scenario.faults):
             return module
         return _FaultyModule.around(module, self.module_fault)
 
