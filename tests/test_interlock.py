@@ -167,11 +167,11 @@ def test_the_field_is_never_on_while_the_stage_moves(tmp_path):
     base = load_scenario("paper-simulation")
     scenario = base.model_copy(update={
         "modules": base.modules.model_copy(update={
-            "stage_planning": base.modules.stage_planning.model_copy(update={"rate_hz": 2.0})}),
+            "stage_planning": base.modules.stage_planning.model_copy(update={"rate_hz": 4.0})}),
         "stage": base.stage.model_copy(update={"min_gain": 0.0, "settle_time_s": 0.05}),
         "pathfinding": base.pathfinding.model_copy(update={"roadmap_milestones": 1500}),
     })
-    record = run_scenario(scenario, 0, tmp_path / "run", time_limit_s=660.0)
+    record = run_scenario(scenario, 0, tmp_path / "run", time_limit_s=330.0)  # 1216 moves
     assert record["stage_moves"] >= 1000
     _, events = read_run(tmp_path / "run")
     switches = [(e["t_s"], e["on"]) for e in events if e["event"] == "field"]
