@@ -101,6 +101,9 @@ class DriftFlow:
         angle = rng.uniform(0, 2 * np.pi, modes)
         wavenumber = 2 * np.pi / (length_um * rng.uniform(0.7, 1.4, modes))
         self._k = np.stack([np.cos(angle), np.sin(angle)], axis=1) * wavenumber[:, None]
+        # views of _k that each step multiplies by, made once (the same strided views: the
+        # products take the same BLAS paths)
+        self._k_t, self._k_x, self._k_y = self._k.T, self._k[:, 0], self._k[:, 1]
         self._w = 2 * np.pi / (period_s * rng.uniform(0.7, 1.4, modes))
         self._phase = rng.uniform(0, 2 * np.pi, modes)
         # Each mode's speed amplitude is a*|k|; the RMS of a sine is 1/sqrt(2).
@@ -114,9 +117,9 @@ class DriftFlow:
     def velocity_parts(self, xy_um: np.ndarray, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """The flow's x velocity and its y velocity negated (um/s), each (n,)."""
         # The products stay numpy's (BLAS), the rest is compiled in numpy's order.
-        c = dep_step.flow_modes(xy_um @ self._k.T, self._w, t_s, self._phase, self._a)
+        c = dep_step.flow_modes(xy_um @ self._k_t, self._w, t_s, self._phase, self._a)
         # v = (d psi/dy, -d psi/dx)
-        return c @ self._k[:, 1], c @ self._k[:, 0]
+        return c @ self._k_y, c @ self._k_x
 
 
 def _static_segments(device: DeviceMap) -> list[tuple[tuple[float, float], tuple[float, float]]]:
@@ -220,8 +223,9 @@ class DepWorld:
         # The buffers' layouts, once: pymunk builds them anew (enum sets, a few us) on each call.
         state = batch.get_body_layout(self._state_fields)
         self._state_stride = state.float_stride
-        self._state_at = {name: state[getattr(batch.BodyFields, name)][0]
-                          for name in ("ANGLE", "POSITION", "VELOCITY", "ANGULAR_VELOCITY")}
+        # offsets in a state row of the angle, position, velocity and angular velocity
+        self._state_at = tuple(state[getattr(batch.BodyFields, name)][0]
+                               for name in ("ANGLE", "POSITION", "VELOCITY", "ANGULAR_VELOCITY"))
         force = batch.get_body_layout(self._force_fields)
         self._force_stride = force.float_stride
         self._force_at = (force[batch.BodyFields.FORCE][0], force[batch.BodyFields.TORQUE][0])
@@ -248,9 +252,9 @@ class DepWorld:
         self._read.clear()
         batch.get_space_bodies(self.space, self._state_fields, self._read)
         rows = np.frombuffer(self._read.float_buf(), dtype=np.float64).reshape(-1, self._state_stride)
-        at = self._state_at
-        dep_step.pull_state(rows, self._order, at["ANGLE"], at["POSITION"], at["VELOCITY"],
-                            at["ANGULAR_VELOCITY"], self._n_oems, self._xy, self._theta, self._v,
+        angle_at, position_at, velocity_at, angular_velocity_at = self._state_at
+        dep_step.pull_state(rows, self._order, angle_at, position_at, velocity_at,
+                            angular_velocity_at, self._n_oems, self._xy, self._theta, self._v,
                             self._omega, self.travelled_um)
 
     # ---------------------------------------------------------------- devices
@@ -283,14 +287,18 @@ class DepWorld:
         n = len(xy_um)
         force = np.zeros((n, 2))
         torque = np.zeros(n)
-        self._add_trap_force(np.ascontiguousarray(xy_um, float), np.ascontiguousarray(theta_rad, float),
-                             force, torque)
+        self._trap_force_into(np.ascontiguousarray(xy_um, float), np.ascontiguousarray(theta_rad, float),
+                              force, torque)
         return force, torque
 
-    def _add_trap_force(self, xy_um: np.ndarray, theta_rad: np.ndarray, force_out: np.ndarray,
-                        torque_out: np.ndarray) -> None:
+    def _trap_force_into(self, xy_um: np.ndarray, theta_rad: np.ndarray, force_out: np.ndarray,
+                         torque_out: np.ndarray) -> None:
+        """The DEP force (pN) and torque (pN um) on OEMs at these poses into the first
+        ``len(xy_um)`` rows of ``force_out`` and ``torque_out`` (zero without a trap)."""
         p = self.params
         if not self.field_on or len(self.patterns_xy_um) == 0 or len(xy_um) == 0:
+            force_out[:len(xy_um)] = 0.0
+            torque_out[:len(xy_um)] = 0.0
             return
         scale = (self.amplitude_vpp / p.nominal_amplitude_vpp) ** 2
         delta, d, ratio = dep_step.trap_geometry(xy_um, self.patterns_xy_um, p.trap_saturation_um)
@@ -321,9 +329,7 @@ class DepWorld:
         p = self.params
         n = self._n_oems
         force, torque = self._force, self._torque
-        force[:n] = 0.0
-        torque[:n] = 0.0
-        self._add_trap_force(self._xy[:n], self._theta[:n], force, torque)
+        self._trap_force_into(self._xy[:n], self._theta[:n], force, torque)
         flow_x, flow_y_negated = self.flow.velocity_parts(self._xy, self.t_s)
         if self._noise_next == len(self._noise):
             self._noise = self.rng.standard_normal((_NOISE_BLOCK_STEPS, len(self._xy), 3))

@@ -44,7 +44,7 @@ def trap_sums(delta: np.ndarray, d: np.ndarray, tanh_ratio: np.ndarray, oem_thet
               pattern_theta: np.ndarray, force_scale_pn: float, torque_scale_pn_um: float,
               capture_radius_um: float, fade_um: float, force_out: np.ndarray,
               torque_out: np.ndarray) -> None:
-    """Each OEM's DEP force and torque summed over the patterns, into ``force_out[:n]`` and
+    """Each OEM's DEP force and torque summed over the patterns, written over ``force_out[:n]`` and
     ``torque_out[:n]`` (``physics.dep`` gives the model)."""
     n, k = d.shape
     torque_terms = np.empty(k)
