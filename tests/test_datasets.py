@@ -74,7 +74,13 @@ def test_pycocotools_makes_a_mask_of_every_annotation_and_boxes_bound_them(datas
 def _dark_outside(frame, mask, x_px, y_px, radius_px, taken):
     """The share of the OEM's dark pixels (within 1.3 radii, not of another object) that
     lie outside the mask dilated by 3 px."""
-    rows, cols = np.mgrid[:frame.shape[0], :frame.shape[1]]
+    # Only a square about the OEM counts: its 1.3 radii, and the 3 px that the dilation reads
+    # around them.
+    reach = int(np.ceil(1.3 * radius_px)) + 4
+    top, left = max(int(y_px) - reach, 0), max(int(x_px) - reach, 0)
+    window = np.s_[top:int(y_px) + reach + 1, left:int(x_px) + reach + 1]
+    frame, mask, taken = frame[window], np.ascontiguousarray(mask[window]), taken[window]
+    rows, cols = np.mgrid[top:top + frame.shape[0], left:left + frame.shape[1]]
     near = np.hypot(cols - x_px, rows - y_px) < 1.3 * radius_px
     background = np.median(frame[near & (mask == 0) & ~taken])
     dark = near & ~taken & (frame < 0.8 * background)
@@ -92,9 +98,10 @@ def test_each_oem_mask_agrees_with_the_rendered_frame(datasets):
         radius_px = RADIUS_UM / entry["pixel_size_um"]
         annotations = coco.loadAnns(coco.getAnnIds(imgIds=[entry["id"]]))
         masks = {a["id"]: coco.annToMask(a) for a in annotations}
+        covering = sum(mask.astype(np.int32) for mask in masks.values())  # objects a pixel
         for a in (a for a in annotations if a["category_id"] == 1):
-            others = sum(masks[b["id"]] for b in annotations if b["id"] != a["id"]) > 0
             mask = masks[a["id"]]
+            others = covering - mask > 0
             args = (a["x_px"], a["y_px"], radius_px, others)
             assert _dark_outside(frame, mask, *args) < 0.01, (entry["seed"], a["oem_id"])
             shifted = np.roll(mask, 15, axis=1)
