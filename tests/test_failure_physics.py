@@ -21,8 +21,10 @@ def test_untrapped_oems_that_drift_out_of_a_small_field_fail_as_out_of_fov():
         "calibration": "truth",
     })
     lost_anywhere = 0
-    for seed in (0, 1):  # which OEMs are lost depends on the run; over two, some are
-        record = run_scenario(scenario, seed, time_limit_s=200.0)
+    # Which OEMs are lost, and when, depends on the run: seeds 1 and 2 lose three OEMs in
+    # their first 70 s (seed 0 none in 200 s).
+    for seed in (1, 2):
+        record = run_scenario(scenario, seed, time_limit_s=70.0)
         gc.collect()
         lost = [oem for oem in record["oems"] if oem["failure_cause"] == "oem_out_of_fov"]
         lost_anywhere += len(lost)
