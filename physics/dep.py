@@ -109,6 +109,7 @@ class DriftFlow:
         # Each mode's speed amplitude is a*|k|; the RMS of a sine is 1/sqrt(2).
         per_mode = speed_um_s * np.sqrt(2.0 / modes) if speed_um_s > 0 else 0.0
         self._a = per_mode / wavenumber
+        self._modes = np.empty((0, modes))  # each body's modes, kept between steps
 
     def velocity_um_s(self, xy_um: np.ndarray, t_s: float) -> np.ndarray:
         vx, minus_vy = self.velocity_parts(xy_um, t_s)
@@ -117,9 +118,12 @@ class DriftFlow:
     def velocity_parts(self, xy_um: np.ndarray, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """The flow's x velocity and its y velocity negated (um/s), each (n,)."""
         # The products stay numpy's (BLAS), the rest is compiled in numpy's order.
-        c = dep_step.flow_modes(xy_um @ self._k_t, self._w, t_s, self._phase, self._a)
+        modes = self._modes
+        if modes.shape != (len(xy_um), len(self._w)):
+            modes = self._modes = np.empty((len(xy_um), len(self._w)))
+        dep_step.flow_modes(xy_um @ self._k_t, self._w, t_s, self._phase, self._a, modes)
         # v = (d psi/dy, -d psi/dx)
-        return c @ self._k_y, c @ self._k_x
+        return modes @ self._k_y, modes @ self._k_x
 
 
 def _static_segments(device: DeviceMap) -> list[tuple[tuple[float, float], tuple[float, float]]]:
@@ -236,6 +240,10 @@ class DepWorld:
         self._write.set_float_buf(self._force_rows.reshape(-1).data)
         self._force = np.zeros((n + m, 2))  # free bodies feel no trap: their rows stay 0
         self._torque = np.zeros(n + m)
+        # the trap's offsets, distances, distance ratios and their tanh for (OEMs, patterns),
+        # kept while the pattern count stays
+        self._trap_scratch = (np.empty((0, 0, 2)), np.empty((0, 0)), np.empty((0, 0)),
+                              np.empty((0, 0)))
 
     # ---------------------------------------------------------------- bookkeeping
     def _native_order(self) -> np.ndarray:
@@ -301,8 +309,14 @@ class DepWorld:
             torque_out[:len(xy_um)] = 0.0
             return
         scale = (self.amplitude_vpp / p.nominal_amplitude_vpp) ** 2
-        delta, d, ratio = dep_step.trap_geometry(xy_um, self.patterns_xy_um, p.trap_saturation_um)
-        dep_step.trap_sums(delta, d, np.tanh(ratio), theta_rad, self.patterns_theta_rad,
+        shape = (len(xy_um), len(self.patterns_xy_um))
+        if self._trap_scratch[1].shape != shape:
+            self._trap_scratch = (np.empty((*shape, 2)), np.empty(shape), np.empty(shape),
+                                  np.empty(shape))
+        delta, d, ratio, tanh_ratio = self._trap_scratch
+        dep_step.trap_geometry(xy_um, self.patterns_xy_um, p.trap_saturation_um, delta, d, ratio)
+        np.tanh(ratio, out=tanh_ratio)
+        dep_step.trap_sums(delta, d, tanh_ratio, theta_rad, self.patterns_theta_rad,
                            scale * p.trap_max_force_pn, scale * p.trap_max_torque_pn_um,
                            p.trap_capture_radius_um, p.capture_fade_um, force_out, torque_out)
 

@@ -21,13 +21,12 @@ from numerics.pairwise import pairwise_sum
 
 
 @cached_njit()
-def trap_geometry(oem_xy: np.ndarray, pattern_xy: np.ndarray,
-                  saturation_um: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Offsets (n, k, 2) from each OEM to each pattern, distances d (n, k) and d / saturation."""
+def trap_geometry(oem_xy: np.ndarray, pattern_xy: np.ndarray, saturation_um: float,
+                  delta: np.ndarray, d: np.ndarray, ratio: np.ndarray) -> None:
+    """Into ``delta`` (n, k, 2) the offsets from each OEM to each pattern, into ``d`` (n, k) their
+    lengths and into ``ratio`` (n, k) d / saturation (arrays that the caller keeps: an array
+    returned from compiled code costs more to hand back than these loops take)."""
     n, k = oem_xy.shape[0], pattern_xy.shape[0]
-    delta = np.empty((n, k, 2))
-    d = np.empty((n, k))
-    ratio = np.empty((n, k))
     for i in range(n):
         for j in range(k):
             dx = pattern_xy[j, 0] - oem_xy[i, 0]
@@ -36,7 +35,6 @@ def trap_geometry(oem_xy: np.ndarray, pattern_xy: np.ndarray,
             delta[i, j, 1] = dy
             d[i, j] = math.sqrt(dx * dx + dy * dy)
             ratio[i, j] = d[i, j] / saturation_um
-    return delta, d, ratio
 
 
 @cached_njit()
@@ -65,13 +63,11 @@ def trap_sums(delta: np.ndarray, d: np.ndarray, tanh_ratio: np.ndarray, oem_thet
 
 @cached_njit()
 def flow_modes(projected: np.ndarray, angular_rate: np.ndarray, t_s: float, phase: np.ndarray,
-               amplitude: np.ndarray) -> np.ndarray:
-    """``cos(k.x + w t + phase) * a`` (n, modes) from ``projected`` = k.x (n, modes)."""
-    out = np.empty(projected.shape)
+               amplitude: np.ndarray, out: np.ndarray) -> None:
+    """``cos(k.x + w t + phase) * a`` (n, modes) into ``out`` from ``projected`` = k.x (n, modes)."""
     for i in range(projected.shape[0]):
         for j in range(projected.shape[1]):
             out[i, j] = math.cos(projected[i, j] + angular_rate[j] * t_s + phase[j]) * amplitude[j]
-    return out
 
 
 @cached_njit()
