@@ -206,10 +206,12 @@ def test_compiled_trap_force_is_numpy_s_arithmetic_bit_for_bit(oems, patterns, s
     rng = np.random.default_rng(seed)
     w = world(rng.uniform(300, 2000, (oems, 2)))
     w.amplitude_vpp = float(rng.uniform(5, 40))
-    near = w.oem_xy_um[rng.integers(0, oems, patterns)]  # patterns within and past capture
-    w.show_patterns(near + rng.normal(0, 60, (patterns, 2)), rng.uniform(-4, 4, patterns), 125.0)
-    theta = rng.uniform(-4, 4, oems)
-    force, torque = w.trap_force_pn(w.oem_xy_um, theta)
-    expected_force, expected_torque = _numpy_trap_force(w, w.oem_xy_um, theta)
-    assert np.array_equal(force, expected_force)
-    assert np.array_equal(torque, expected_torque)
+    # then fewer patterns, then as many again: the world keeps its work arrays between shows
+    for count in (patterns, patterns // 2 + 1, patterns):
+        near = w.oem_xy_um[rng.integers(0, oems, count)]  # patterns within and past capture
+        w.show_patterns(near + rng.normal(0, 60, (count, 2)), rng.uniform(-4, 4, count), 125.0)
+        theta = rng.uniform(-4, 4, oems)
+        force, torque = w.trap_force_pn(w.oem_xy_um, theta)
+        expected_force, expected_torque = _numpy_trap_force(w, w.oem_xy_um, theta)
+        assert np.array_equal(force, expected_force)
+        assert np.array_equal(torque, expected_torque)
