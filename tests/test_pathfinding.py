@@ -167,9 +167,8 @@ def test_a_path_from_inside_another_oem_s_disc_leaves_it_with_no_closer():
 @given(st.integers(0, 2**32 - 1), st.integers(1, 30), st.floats(1.0, 300.0))
 def test_discs_block_exactly_the_edges_that_testing_every_edge_finds(planner_and_map, seed, count,
                                                                     largest_um):
-    """The grid of the roadmap's edges misses none that a disc blocks (discs anywhere, on the
-    map's rim and off it too, small and wider than a cell), and ``upto`` counts what each
-    prefix of the discs blocks."""
+    """The grid cells of the roadmap's edges and of the discs miss no edge that a disc blocks
+    (discs anywhere, on the map's rim and off it too, small and wider than a cell)."""
     from twin.planning.free_space import segments_hit_discs
 
     planner, _ = planner_and_map
@@ -178,27 +177,45 @@ def test_discs_block_exactly_the_edges_that_testing_every_edge_finds(planner_and
     discs = Discs(rng.uniform(-0.05, 1.05, (count, 2)) * size_um,
                   rng.uniform(0.0, largest_um, count))
     a, b = planner.node_xy[planner.edges[:, 0]], planner.node_xy[planner.edges[:, 1]]
-    ids, upto = planner._blocked_ids_by_prefix(discs)
-    for d in range(count):
-        expected = segments_hit_discs(a, b, discs.xy_um[:d + 1],
-                                      discs.radius_um[:d + 1] + planner.radius_um)
-        assert sorted(ids[:upto[d]]) == np.flatnonzero(expected).tolist()
+    expected = segments_hit_discs(a, b, discs.xy_um, discs.radius_um + planner.radius_um)
+    assert np.array_equal(planner.blocked_edges(discs), expected)
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.lists(st.integers(0, 12), min_size=1, max_size=8))
-def test_the_blocked_mask_of_a_query_is_all_its_discs_whatever_earlier_queries_shared(
-        planner_and_map, seed, tails):
-    """Queries as the loop asks them (the same leading discs, then different ones; sometimes
-    all new): the mask reused from earlier queries is the mask of checking every disc."""
-    planner, _ = planner_and_map
+@given(st.integers(0, 2**32 - 1), st.integers(0, 40))
+def test_the_search_that_tests_edges_as_it_goes_is_a_shortest_path_over_the_open_edges(
+        planner_and_map, seed, count):
+    """A* tests an edge against the discs only when it would take it: its path uses open
+    edges only and is as short as Dijkstra's over the roadmap without the blocked edges (the
+    same virtual start and goal)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    planner, lm = planner_and_map
     rng = np.random.default_rng(seed)
     size_um = np.array([400.0, 300.0]) * RES
-    moving = Discs(rng.uniform(0.0, 1.0, (20, 2)) * size_um, rng.uniform(5.0, 40.0, 20))
-    for tail in tails:
-        if rng.uniform() < 0.25:  # the moving obstacles moved: nothing shared any more
-            moving = Discs(moving.xy_um + rng.normal(0.0, 30.0, moving.xy_um.shape),
-                           moving.radius_um)
-        others = Discs(rng.uniform(0.0, 1.0, (tail, 2)) * size_um, np.full(tail, RADIUS))
-        discs = moving.plus(others)
-        assert np.array_equal(planner._blocked_among(discs), planner.blocked_edges(discs))
+    discs = Discs(rng.uniform(0.0, 1.0, (count, 2)) * size_um, rng.uniform(5.0, 120.0, count))
+    start, goal = free_point(lm, rng), free_point(lm, rng)
+    start_nodes, start_costs = planner._links(start, discs, is_start=True)
+    goal_nodes, goal_costs = planner._links(goal, discs, is_start=False)
+    nodes = planner._search(discs, start_nodes, start_costs, goal_nodes, goal_costs, goal)
+    # Dijkstra over the open edges, with the start and the goal as nodes n and n + 1
+    n = len(planner.node_xy)
+    open_ = ~planner.blocked_edges(discs)
+    edges, length = planner.edges[open_], planner._edge_length[open_]
+    rows = np.concatenate([edges[:, 0], np.full(len(start_nodes), n), goal_nodes])
+    cols = np.concatenate([edges[:, 1], start_nodes, np.full(len(goal_nodes), n + 1)])
+    graph = coo_matrix((np.concatenate([length, start_costs, goal_costs]), (rows, cols)),
+                       shape=(n + 2, n + 2)).tocsr()
+    shortest = dijkstra(graph, directed=False, indices=n)[n + 1]
+    if len(nodes) == 0:
+        assert shortest == np.inf
+        return
+    assert shortest < np.inf
+    edge_of = {tuple(sorted(e)): k for k, e in enumerate(planner.edges.tolist())}
+    taken = [edge_of[tuple(sorted(pair))] for pair in zip(nodes[:-1].tolist(), nodes[1:].tolist())]
+    assert open_[taken].all()
+    assert start_nodes.tolist().count(nodes[0]) and goal_nodes.tolist().count(nodes[-1])
+    cost = (start_costs[start_nodes.tolist().index(nodes[0])] + planner._edge_length[taken].sum()
+            + goal_costs[goal_nodes.tolist().index(nodes[-1])])
+    assert cost == pytest.approx(shortest, rel=1e-12)

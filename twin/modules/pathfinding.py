@@ -77,10 +77,14 @@ class PathfindingModule:
     def _plan_each(self, planner: SingleOEMPlanner, snapshot: PathfindingSnapshot,
                    reasons: dict[int, str]) -> dict[int, np.ndarray | None]:
         """Each active OEM among the moving obstacles and the other OEMs."""
-        n_oems = len(snapshot.oem_xy)
+        everyone = self._others(snapshot, list(range(len(snapshot.oem_xy))))
+        oem_rows = len(snapshot.moving)  # the OEMs' discs follow the moving obstacles'
         plans: dict[int, np.ndarray | None] = {}
         for i, (destination, _) in snapshot.goals.items():
-            discs = self._others(snapshot, [k for k in range(n_oems) if k != i])
+            others = np.ones(len(everyone), bool)
+            others[oem_rows + i] = False
+            discs = Discs(everyone.xy_um[others], everyone.radius_um[others],
+                          everyone.is_oem()[others])
             plans[i] = checked_path(planner.plan(snapshot.oem_xy[i], destination, discs),
                                     snapshot.oem_xy[i], destination)
             if plans[i] is None:

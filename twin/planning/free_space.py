@@ -42,21 +42,48 @@ def segments_clear_of_map(clear_map, res, a, b, radius) -> np.ndarray:
 
 
 @cached_njit(nogil=True)
+def _clear_of_discs(ax, ay, bx, by, centres, reach) -> bool:
+    """Segment a-b keeps at least reach[d] from every centre[d]."""
+    dx, dy = bx - ax, by - ay
+    length2 = dx * dx + dy * dy
+    for d in range(centres.shape[0]):
+        ox, oy = centres[d, 0] - ax, centres[d, 1] - ay
+        t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
+        ex, ey = ox - t * dx, oy - t * dy
+        if ex * ex + ey * ey < reach[d] * reach[d]:
+            return False
+    return True
+
+
+@cached_njit(nogil=True)
 def segments_hit_discs(a: np.ndarray, b: np.ndarray, centres: np.ndarray, reach: np.ndarray
                        ) -> np.ndarray:
     """hit[s] is True if segment a[s]-b[s] passes closer than reach[d] to any centre[d]."""
     hit = np.zeros(a.shape[0], np.bool_)
     for s in range(a.shape[0]):
-        dx, dy = b[s, 0] - a[s, 0], b[s, 1] - a[s, 1]
-        length2 = dx * dx + dy * dy
-        for d in range(centres.shape[0]):
-            ox, oy = centres[d, 0] - a[s, 0], centres[d, 1] - a[s, 1]
-            t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
-            ex, ey = ox - t * dx, oy - t * dy
-            if ex * ex + ey * ey < reach[d] * reach[d]:
-                hit[s] = True
-                break
+        hit[s] = not _clear_of_discs(a[s, 0], a[s, 1], b[s, 0], b[s, 1], centres, reach)
     return hit
+
+
+@cached_njit(nogil=True)
+def _segments_clear(clear_map, res, a, b, radius, centres, reach) -> np.ndarray:
+    """clear[s]: segment a[s]-b[s] clear of the map (:func:`segments_clear_of_map`) and of the
+    discs (not :func:`segments_hit_discs`), in one call."""
+    clear = np.empty(a.shape[0], np.bool_)
+    for s in range(a.shape[0]):
+        clear[s] = _segment_clear(clear_map, res, a[s, 0], a[s, 1], b[s, 0], b[s, 1], radius) \
+            and _clear_of_discs(a[s, 0], a[s, 1], b[s, 0], b[s, 1], centres, reach)
+    return clear
+
+
+@cached_njit(nogil=True)
+def _one_segment_clear(clear_map, res, ax, ay, bx, by, radius, centres, reach) -> bool:
+    """:func:`_segments_clear` of the one segment a-b."""
+    return _segment_clear(clear_map, res, ax, ay, bx, by, radius) \
+        and _clear_of_discs(ax, ay, bx, by, centres, reach)
+
+
+_NO_CENTRES, _NO_REACH = np.zeros((0, 2)), np.zeros(0)
 
 
 class FreeSpace:
@@ -105,18 +132,23 @@ class FreeSpace:
     def segments_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs, static_radius_um: float
                        ) -> np.ndarray:
         """Each segment a[s]-b[s] clear of the map (at ``static_radius_um``) and of the discs
-        (bool (k,)), in two compiled calls."""
-        clear = segments_clear_of_map(self.clearance_um, self.resolution_um, a, b, static_radius_um)
-        if len(discs.xy_um):
-            reach = discs.radius_um + self.radius_um
-            clear &= ~segments_hit_discs(a, b, np.ascontiguousarray(discs.xy_um, float), reach)
-        return clear
+        (bool (k,)), in one compiled call."""
+        return _segments_clear(self.clearance_um, self.resolution_um, a, b, static_radius_um,
+                               *self._reach_of(discs))
 
     def segment_clear(self, a: np.ndarray, b: np.ndarray, discs: Discs,
                       static_radius_um: float | None = None) -> bool:
         radius = self.radius_um if static_radius_um is None else static_radius_um
-        return bool(self.segments_clear(np.asarray(a, float).reshape(1, 2),
-                                        np.asarray(b, float).reshape(1, 2), discs, radius)[0])
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        return bool(_one_segment_clear(self.clearance_um, self.resolution_um, float(a[0]),
+                                       float(a[1]), float(b[0]), float(b[1]), float(radius),
+                                       *self._reach_of(discs)))
+
+    def _reach_of(self, discs: Discs) -> tuple[np.ndarray, np.ndarray]:
+        """(centres, reach): the discs as the compiled checks take them."""
+        if len(discs.xy_um) == 0:
+            return _NO_CENTRES, _NO_REACH
+        return np.ascontiguousarray(discs.xy_um, float), discs.radius_um + self.radius_um
 
     def shortcut(self, path: np.ndarray, discs: Discs) -> np.ndarray:
         """Greedy visibility shortcut: from each kept vertex jump to the farthest visible one.

@@ -5,10 +5,10 @@ half the maximum diameter of an OEM and its light pattern. The static part is
 a roadmap grown once per run by OMPL's PRM* with a count-based termination and
 a sampler fed by the run's own generator, so the roadmap depends only on the
 map and the seed (never on wall time or on what ran before in the process).
-Moving obstacles and other OEMs are discs: a query removes the roadmap edges
-that they block, links start and goal to their nearest visible milestones,
-searches the graph (A*) and shortcuts the result. A query costs about a
-millisecond.
+Moving obstacles and other OEMs are discs: a query links start and goal to their
+nearest visible milestones, searches the graph (A*) over the roadmap edges that no
+disc blocks (testing an edge against the discs of its grid cells when the search
+first takes it) and shortcuts the result. A query costs about a millisecond.
 """
 
 from __future__ import annotations
@@ -70,40 +70,82 @@ def _grid_edges(a, b, cell_um, n_cols, n_rows):
     return counts, out
 
 
+@cached_njit(nogil=True)
+def _cells_by_item(cell_items, n_items):
+    """The transpose of a CSR of items per cell: (start, cells) with ``cells[start[i]:start[i
+    + 1]]`` the cells that list item i, in ascending order."""
+    cell_start, items = cell_items
+    counts = np.zeros(n_items + 1, np.int64)
+    for k in range(items.shape[0]):
+        counts[items[k] + 1] += 1
+    for i in range(1, n_items + 1):
+        counts[i] += counts[i - 1]
+    fill = counts[:-1].copy()
+    cells = np.empty(items.shape[0], np.int64)
+    for cell in range(cell_start.shape[0] - 1):
+        for k in range(cell_start[cell], cell_start[cell + 1]):
+            cells[fill[items[k]]] = cell
+            fill[items[k]] += 1
+    return counts, cells
+
+
+@cached_njit(nogil=True)
+def _discs_by_cell(centres, reach, cell_um, n_cols, n_rows):
+    """CSR (start, discs) of the discs per grid cell: each disc listed in every cell that its
+    bounding box (centre +- reach) overlaps."""
+    counts = np.zeros(n_cols * n_rows + 1, np.int64)
+    out = np.empty(0, np.int64)
+    for pass_ in range(2):
+        fill = counts.copy()
+        if pass_ == 1:
+            out = np.empty(counts[-1], np.int64)
+        for d in range(centres.shape[0]):
+            cx, cy, rr = centres[d, 0], centres[d, 1], reach[d]
+            c0, c1 = int((cx - rr) / cell_um), int((cx + rr) / cell_um)
+            r0, r1 = int((cy - rr) / cell_um), int((cy + rr) / cell_um)
+            for r in range(max(r0, 0), min(r1, n_rows - 1) + 1):
+                for c in range(max(c0, 0), min(c1, n_cols - 1) + 1):
+                    if pass_ == 0:
+                        counts[r * n_cols + c + 1] += 1
+                    else:
+                        out[fill[r * n_cols + c]] = d
+                        fill[r * n_cols + c] += 1
+        if pass_ == 0:
+            for k in range(1, counts.shape[0]):
+                counts[k] += counts[k - 1]
+    return counts, out
+
+
 @cached_njit(nogil=True, error_model="numpy")
-def _edges_blocked_by_discs(segments, cell_start, cell_edges, cell_um, n_cols, n_rows, centres,
-                            reach, stamp):
-    """Indices of edges passing closer than reach[d] to some centre[d] (each edge once), and
-    after each disc d how many were found by then: ``ids[:upto[d]]`` are the edges that
-    discs 0 .. d block (each disc adds only edges that no earlier disc blocked). An edge is
-    a row of ``segments`` (:func:`_edge_segments`): one read of memory for each candidate."""
-    found = np.empty(stamp.shape[0], np.int64)
-    upto = np.empty(centres.shape[0], np.int64)
-    count = 0
-    for d in range(centres.shape[0]):
-        cx, cy, rr = centres[d, 0], centres[d, 1], reach[d]
-        c0, c1 = int((cx - rr) / cell_um), int((cx + rr) / cell_um)
-        r0, r1 = int((cy - rr) / cell_um), int((cy + rr) / cell_um)
-        for r in range(max(r0, 0), min(r1, n_rows - 1) + 1):
-            for c in range(max(c0, 0), min(c1, n_cols - 1) + 1):
-                cell = r * n_cols + c
-                for k in range(cell_start[cell], cell_start[cell + 1]):
-                    e = cell_edges[k]
-                    if stamp[e]:
-                        continue
-                    ax, ay, dx, dy = segments[e, 0], segments[e, 1], segments[e, 2], segments[e, 3]
-                    length2 = segments[e, 4]
-                    ox, oy = cx - ax, cy - ay
-                    t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
-                    ex, ey = ox - t * dx, oy - t * dy
-                    if ex * ex + ey * ey < rr * rr:
-                        stamp[e] = True
-                        found[count] = e
-                        count += 1
-        upto[d] = count
-    for k in range(count):
-        stamp[found[k]] = False
-    return found[:count].copy(), upto
+def _edge_blocked(e, segments, edge_cells, disc_cells, centres, reach):
+    """Whether edge e passes closer than reach[d] to some centre[d], testing the discs listed
+    in the grid cells that the edge passes through (every disc that can block it: a point of
+    the edge within reach of a centre lies in the disc's box). ``edge_cells``: the CSR of
+    :func:`_cells_by_item` for the edges; ``disc_cells``: :func:`_discs_by_cell`'s."""
+    edge_start, cells = edge_cells
+    disc_start, discs = disc_cells
+    ax, ay, dx, dy, length2 = segments[e, 0], segments[e, 1], segments[e, 2], segments[e, 3], \
+        segments[e, 4]
+    for k in range(edge_start[e], edge_start[e + 1]):
+        cell = cells[k]
+        for j in range(disc_start[cell], disc_start[cell + 1]):
+            d = discs[j]
+            cx, cy, rr = centres[d, 0], centres[d, 1], reach[d]
+            ox, oy = cx - ax, cy - ay
+            t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
+            ex, ey = ox - t * dx, oy - t * dy
+            if ex * ex + ey * ey < rr * rr:
+                return True
+    return False
+
+
+@cached_njit(nogil=True)
+def _edges_blocked(segments, edge_cells, disc_cells, centres, reach):
+    """Bool mask of the edges that some disc blocks (:func:`_edge_blocked` for every edge)."""
+    out = np.zeros(segments.shape[0], np.bool_)
+    for e in range(segments.shape[0]):
+        out[e] = _edge_blocked(e, segments, edge_cells, disc_cells, centres, reach)
+    return out
 
 
 def _edge_segments(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -114,9 +156,13 @@ def _edge_segments(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 @cached_njit(nogil=True)
-def _astar(xy, indptr, indices, weights, edge_ids, edge_ok, start_nodes, start_costs,
-           goal_nodes, goal_costs, goal_xy):
-    """A* on the roadmap with virtual start and goal; returns the node sequence (may be empty)."""
+def _astar(xy, indptr, indices, weights, edge_ids, segments, edge_cells, disc_cells, centres,
+           reach, start_nodes, start_costs, goal_nodes, goal_costs, goal_xy):
+    """A* on the roadmap with virtual start and goal among discs; returns the node sequence
+    (may be empty). An edge is tested against the discs (:func:`_edge_blocked`) when the
+    search would first improve a node through it, and only then: the search is the one over
+    the edges that no disc blocks, with a few hundred edge tests instead of every edge's."""
+    state = np.zeros(segments.shape[0], np.int8)  # per edge: 0 untested, 1 open, 2 blocked
     n = xy.shape[0]
     goal = n
     g = np.full(n + 1, np.inf)
@@ -146,33 +192,23 @@ def _astar(xy, indptr, indices, weights, edge_ids, edge_ok, start_nodes, start_c
             parent[goal] = u
             heapq.heappush(heap, (g[goal], np.int64(goal)))
         for e in range(indptr[u], indptr[u + 1]):
-            if not edge_ok[edge_ids[e]]:
-                continue
             v = indices[e]
             if closed[v]:
                 continue
             cost = g[u] + weights[e]
             if cost < g[v]:
+                edge = edge_ids[e]
+                if state[edge] == 0:
+                    blocked = _edge_blocked(edge, segments, edge_cells, disc_cells, centres,
+                                            reach)
+                    state[edge] = 2 if blocked else 1
+                if state[edge] == 2:
+                    continue
                 g[v] = cost
                 parent[v] = u
                 h = math.hypot(xy[v, 0] - goal_xy[0], xy[v, 1] - goal_xy[1])
                 heapq.heappush(heap, (cost + h, np.int64(v)))
     return parent_chain(parent, goal)
-
-
-def _rows(discs: Discs, first: int, end: int | None) -> Discs:
-    return Discs(discs.xy_um[first:end], discs.radius_um[first:end])
-
-
-def _common_rows(a: Discs, b: Discs) -> int:
-    """How many leading discs ``a`` and ``b`` share exactly."""
-    n = min(len(a), len(b))
-    same = np.all(a.xy_um[:n] == b.xy_um[:n], axis=1) & (a.radius_um[:n] == b.radius_um[:n])
-    return n if same.all() else int(np.argmin(same))
-
-
-def _starts_with(discs: Discs, head: Discs) -> bool:
-    return len(discs) >= len(head) and _common_rows(discs, head) == len(head)
 
 
 def medial_mask(clearance_um: np.ndarray, threshold_um: float) -> np.ndarray:
@@ -299,10 +335,8 @@ class PRMStarPlanner:
         self._grid_rows = int(height_um / self._cell_um) + 1
         self._cell_start, self._cell_edges = _grid_edges(a, b, self._cell_um, self._grid_cols,
                                                          self._grid_rows)
-        self._stamp = np.zeros(len(self.edges), np.bool_)
-        self._head: tuple[Discs, np.ndarray] | None = None  # leading discs and their mask
-        # the last query whose discs were all checked: (discs, ids, upto) as _blocked_ids_by_prefix
-        self._last_checked: tuple[Discs, np.ndarray, np.ndarray] | None = None
+        self._cells_of_edges = _cells_by_item((self._cell_start, self._cell_edges),
+                                              len(self.edges))
         # CSR adjacency of the undirected roadmap, each entry naming its edge.
         n = len(self.node_xy)
         src = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
@@ -325,61 +359,33 @@ class PRMStarPlanner:
         """Compile (or load) every kernel of a query now, with a throw-away disc: a first call
         on a worker would hold the GIL while numba compiles. No state changes."""
         disc = Discs(self.node_xy[:1].copy(), np.array([1.0]))
-        self.blocked_edge_ids(disc)
+        self.blocked_edges(disc)
         if len(self.node_xy) > 1:
             self.free.segment_clear(self.node_xy[0], self.node_xy[1], disc)
         one, cost = np.zeros(1, np.int64), np.zeros(1)
-        _astar(self.node_xy, self._indptr, self._indices, self._weights, self._edge_ids,
-               np.ones(len(self.edges), bool), one, cost, one, cost, self.node_xy[0])
+        self._search(disc, one, cost, one, cost, self.node_xy[0])
 
     # ---- blocking by discs ----
-    def blocked_edge_ids(self, discs: Discs) -> np.ndarray:
-        """Ids of roadmap edges that the discs (inflated by the OEM radius) block."""
-        return self._blocked_ids_by_prefix(discs)[0]
-
-    def _blocked_ids_by_prefix(self, discs: Discs) -> tuple[np.ndarray, np.ndarray]:
-        """(ids as :meth:`blocked_edge_ids`, upto): ``ids[:upto[d]]`` are those of discs 0..d."""
-        if len(self.edges) == 0 or len(discs.xy_um) == 0:
-            return np.zeros(0, np.int64), np.zeros(len(discs.xy_um), np.int64)
+    def _disc_grid(self, discs: Discs) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], np.ndarray]:
+        """(centres, the discs per grid cell, reach): the discs inflated by the OEM radius."""
+        centres = np.ascontiguousarray(np.asarray(discs.xy_um, float).reshape(-1, 2))
         reach = np.asarray(discs.radius_um, float) + self.radius_um
-        return _edges_blocked_by_discs(self._edge_segments, self._cell_start,
-                                       self._cell_edges, self._cell_um, self._grid_cols,
-                                       self._grid_rows, np.ascontiguousarray(discs.xy_um, float),
-                                       reach, self._stamp)
+        return centres, _discs_by_cell(centres, reach, self._cell_um, self._grid_cols,
+                                       self._grid_rows), reach
 
     def blocked_edges(self, discs: Discs) -> np.ndarray:
         """Bool mask of roadmap edges that the discs (inflated by the OEM radius) block."""
-        mask = np.zeros(len(self.edges), bool)
-        mask[self.blocked_edge_ids(discs)] = True
-        return mask
+        centres, disc_cells, reach = self._disc_grid(discs)
+        return _edges_blocked(self._edge_segments, self._cells_of_edges, disc_cells, centres,
+                              reach)
 
-    def _blocked_among(self, discs: Discs) -> np.ndarray:
-        """:meth:`blocked_edges`, reusing what earlier queries found for the leading discs
-        that this one shares with them: the loop's queries of one tick all start with the
-        same moving obstacles, then differ in which OEMs they list. The first query of a
-        tick checks all its discs and keeps what each prefix of them blocks; the second
-        takes the shared prefix's edges from that as the head; the rest check only the
-        discs after the head (the same mask as checking all, fewer checks)."""
-        head = self._head
-        if head is not None and _starts_with(discs, head[0]):
-            mask = head[1].copy()
-            mask[self.blocked_edge_ids(_rows(discs, len(head[0]), None))] = True
-            return mask
-        last = self._last_checked
-        shared = 0 if last is None else _common_rows(discs, last[0])
-        if last is None or shared == 0:
-            ids, upto = self._blocked_ids_by_prefix(discs)
-            self._last_checked = (discs, ids, upto)
-            mask = np.zeros(len(self.edges), bool)
-            mask[ids] = True
-            return mask
-        _discs, ids, upto = last
-        head_mask = np.zeros(len(self.edges), bool)
-        head_mask[ids[:upto[shared - 1]]] = True
-        self._head = (_rows(discs, 0, shared), head_mask)
-        mask = head_mask.copy()
-        mask[self.blocked_edge_ids(_rows(discs, shared, None))] = True
-        return mask
+    def _search(self, discs: Discs, start_nodes: np.ndarray, start_costs: np.ndarray,
+                goal_nodes: np.ndarray, goal_costs: np.ndarray, goal_um: np.ndarray) -> np.ndarray:
+        """A* over the roadmap's edges that the discs leave open (tested as it goes)."""
+        centres, disc_cells, reach = self._disc_grid(discs)
+        return _astar(self.node_xy, self._indptr, self._indices, self._weights, self._edge_ids,
+                      self._edge_segments, self._cells_of_edges, disc_cells, centres, reach,
+                      start_nodes, start_costs, goal_nodes, goal_costs, goal_um)
 
     def _links(self, point: np.ndarray, discs: Discs, is_start: bool) -> tuple[np.ndarray, np.ndarray]:
         k = min(self.connect_neighbours, len(self.node_xy))
@@ -423,7 +429,6 @@ class PRMStarPlanner:
             return None
         if self.free.segment_clear(start, goal, obstacles, self.free.start_radius(start)):
             return np.stack([start, goal])
-        open_edges = ~self._blocked_among(obstacles)
         start_nodes, start_costs = self._links(start, obstacles, is_start=True)
         goal_nodes, goal_costs = self._links(goal, obstacles, is_start=False)
         if len(start_nodes) == 0:
@@ -432,8 +437,7 @@ class PRMStarPlanner:
         if len(goal_nodes) == 0:
             self.last_failure = "goal"
             return None
-        nodes = _astar(self.node_xy, self._indptr, self._indices, self._weights, self._edge_ids,
-                       open_edges, start_nodes, start_costs, goal_nodes, goal_costs, goal)
+        nodes = self._search(obstacles, start_nodes, start_costs, goal_nodes, goal_costs, goal)
         if len(nodes) == 0:
             self.last_failure = "graph"
             return None

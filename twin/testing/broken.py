@@ -53,13 +53,18 @@ class WrongEndpoint(GridAStarPlanner):
 
 
 class Nondeterministic(PRMStarPlanner):
-    """PRM* whose roadmap is drawn from fresh OS entropy instead of the run's generator."""
+    """PRM* whose roadmap is drawn from a generator that all its instances share (a
+    module-level generator) instead of the run's: two planners prepared with the same seed
+    draw different roadmaps. (Not OS entropy: the kit's search for this bug, and the time
+    that it takes, are then the same on every run of the suite.)"""
+
+    _shared = np.random.default_rng(0)
 
     def __init__(self) -> None:
         super().__init__(milestones=100, connect_neighbours=8)
 
     def prepare(self, world: PlanningWorld, rng: np.random.Generator) -> None:
-        super().prepare(world, np.random.default_rng())
+        super().prepare(world, np.random.default_rng(self._shared.integers(2**63)))
 
 
 class IgnoresMovingObstacles(GridAStarPlanner):
