@@ -134,8 +134,13 @@ class WanderDraws:
         """(index in ``block`` of the next tick's draws, how many consecutive ticks from there,
         at most ``count``, the block still holds); refills a spent block first."""
         if self.index >= WANDER_BLOCK_TICKS:
+            rows = self.block[self._first:self._first + len(self._generators)]
             for k, generator in enumerate(self._generators):
-                self.block[self._first + k] = generator.uniform(-1.0, 1.0, (WANDER_BLOCK_TICKS, 3))
+                generator.random(out=rows[k])
+            # uniform(-1.0, 1.0) computes -1 + 2 d for each double d that random() draws, one
+            # C call a double: the same bits from a filled block and two passes over it
+            np.multiply(rows, 2.0, out=rows)
+            np.subtract(rows, 1.0, out=rows)
             self.index = 0
         first = self.index
         taken = min(count, WANDER_BLOCK_TICKS - first)
