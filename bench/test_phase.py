@@ -2,7 +2,7 @@
 
     python bench/test_phase.py [PYTEST_ARGS ...]
 
-Runs ``python -m pytest -v --durations=0`` (the README's test command: xdist workers, one more than the cores)
+Runs ``python -m pytest -v --durations=0`` (the README's test command, two xdist workers)
 and prints its wall and CPU time, how long each worker was busy (the sum of its tests'
 setup, call and teardown in the order it ran them: a worker far below the wall waited
 for the other), the longest tests and the files that take longest. Extra arguments go to pytest (a file, ``-k``).

@@ -12,7 +12,7 @@ from hypothesis import settings
 
 from numerics.threads import blas_on_one_thread_by_default
 
-# The suite's xdist workers share the machine's cores: OpenCV's thread pool in each
+# The suite's two xdist workers share this machine's two cores: OpenCV's thread pool in each
 # would only contend for them (it took a fifth of the suite's CPU time, for no gain in wall
 # time). Frames and records are the same bits at any OpenCV thread count
 # (tests/test_determinism.py runs processes with one and two), so each test process and the
@@ -94,15 +94,6 @@ def python(code, *args, timeout=300):
     """``python -c CODE ARGS`` in a fresh interpreter (text output captured, not checked)."""
     return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
                           timeout=timeout, check=False)
-
-
-def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
-    """``-n auto``: one worker more than the cores that this process may run on. Some tests
-    wait on the wall clock (real-time runs, device time-outs, the processes that they start),
-    and a core that their worker leaves idle meanwhile runs the extra worker's tests: on
-    two cores three workers took 260 and 278 s where two took 281 and 290 s, one after the
-    other (``python bench/test_phase.py -n 2``, then ``-n 3``)."""
-    return len(os.sched_getaffinity(0)) + 1
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
