@@ -29,45 +29,51 @@ from twin.planning.search import parent_chain
 
 
 @cached_njit(nogil=True)
+def _csr(keys, values, n_keys):
+    """CSR (start, values) of ``values`` grouped by their ``keys`` (0 <= key < n_keys), each
+    group in the order given: ``values[start[k]:start[k + 1]]`` are key k's."""
+    start = np.zeros(n_keys + 1, np.int64)
+    for j in range(len(keys)):
+        start[keys[j] + 1] += 1
+    for k in range(n_keys):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    out = np.empty(len(keys), np.int64)
+    for j in range(len(keys)):
+        out[fill[keys[j]]] = values[j]
+        fill[keys[j]] += 1
+    return start, out
+
+
+@cached_njit(nogil=True)
 def _grid_edges(a, b, cell_um, n_cols, n_rows):
     """CSR of roadmap edges per grid cell: each edge listed in every cell that it passes through
     (widened by a micrometre's millionth against rounding), by index. (Listing an edge in every
     cell of its bounding box instead would list a long diagonal edge in many cells that it never
     meets: the queries' candidates would double.)"""
     widen_um = 1e-6
-    counts = np.zeros(n_cols * n_rows + 1, np.int64)
-    out = np.empty(0, np.int64)
-    for pass_ in range(2):
-        fill = counts.copy()
-        if pass_ == 1:
-            out = np.empty(counts[-1], np.int64)
-        for e in range(a.shape[0]):
-            ax, ay, bx, by = a[e, 0], a[e, 1], b[e, 0], b[e, 1]
-            if ay > by:
-                ax, ay, bx, by = bx, by, ax, ay
-            r0 = int(math.floor((ay - widen_um) / cell_um))
-            r1 = int(math.floor((by + widen_um) / cell_um))
-            for r in range(max(r0, 0), min(r1, n_rows - 1) + 1):
-                # the part of the edge in this row of cells spans x from x_low to x_high
-                y_low, y_high = max(ay, r * cell_um), min(by, (r + 1) * cell_um)
-                if by > ay:
-                    x_low = ax + (bx - ax) * (y_low - ay) / (by - ay)
-                    x_high = ax + (bx - ax) * (y_high - ay) / (by - ay)
-                else:
-                    x_low, x_high = ax, bx
-                x_low, x_high = min(x_low, x_high), max(x_low, x_high)
-                c0 = int(math.floor((x_low - widen_um) / cell_um))
-                c1 = int(math.floor((x_high + widen_um) / cell_um))
-                for c in range(max(c0, 0), min(c1, n_cols - 1) + 1):
-                    if pass_ == 0:
-                        counts[r * n_cols + c + 1] += 1
-                    else:
-                        out[fill[r * n_cols + c]] = e
-                        fill[r * n_cols + c] += 1
-        if pass_ == 0:
-            for k in range(1, counts.shape[0]):
-                counts[k] += counts[k - 1]
-    return counts, out
+    cells, edges = [np.int64(0)] * 0, [np.int64(0)] * 0
+    for e in range(a.shape[0]):
+        ax, ay, bx, by = a[e, 0], a[e, 1], b[e, 0], b[e, 1]
+        if ay > by:
+            ax, ay, bx, by = bx, by, ax, ay
+        r0 = int(math.floor((ay - widen_um) / cell_um))
+        r1 = int(math.floor((by + widen_um) / cell_um))
+        for r in range(max(r0, 0), min(r1, n_rows - 1) + 1):
+            # the part of the edge in this row of cells spans x from x_low to x_high
+            y_low, y_high = max(ay, r * cell_um), min(by, (r + 1) * cell_um)
+            if by > ay:
+                x_low = ax + (bx - ax) * (y_low - ay) / (by - ay)
+                x_high = ax + (bx - ax) * (y_high - ay) / (by - ay)
+            else:
+                x_low, x_high = ax, bx
+            x_low, x_high = min(x_low, x_high), max(x_low, x_high)
+            c0 = int(math.floor((x_low - widen_um) / cell_um))
+            c1 = int(math.floor((x_high + widen_um) / cell_um))
+            for c in range(max(c0, 0), min(c1, n_cols - 1) + 1):
+                cells.append(np.int64(r * n_cols + c))
+                edges.append(np.int64(e))
+    return _csr(cells, edges, n_cols * n_rows)
 
 
 @cached_njit(nogil=True)
@@ -75,45 +81,26 @@ def _cells_by_item(cell_items, n_items):
     """The transpose of a CSR of items per cell: (start, cells) with ``cells[start[i]:start[i
     + 1]]`` the cells that list item i, in ascending order."""
     cell_start, items = cell_items
-    counts = np.zeros(n_items + 1, np.int64)
-    for k in range(items.shape[0]):
-        counts[items[k] + 1] += 1
-    for i in range(1, n_items + 1):
-        counts[i] += counts[i - 1]
-    fill = counts[:-1].copy()
     cells = np.empty(items.shape[0], np.int64)
     for cell in range(cell_start.shape[0] - 1):
-        for k in range(cell_start[cell], cell_start[cell + 1]):
-            cells[fill[items[k]]] = cell
-            fill[items[k]] += 1
-    return counts, cells
+        cells[cell_start[cell]:cell_start[cell + 1]] = cell
+    return _csr(items, cells, n_items)
 
 
 @cached_njit(nogil=True)
 def _discs_by_cell(centres, reach, cell_um, n_cols, n_rows):
     """CSR (start, discs) of the discs per grid cell: each disc listed in every cell that its
     bounding box (centre +- reach) overlaps."""
-    counts = np.zeros(n_cols * n_rows + 1, np.int64)
-    out = np.empty(0, np.int64)
-    for pass_ in range(2):
-        fill = counts.copy()
-        if pass_ == 1:
-            out = np.empty(counts[-1], np.int64)
-        for d in range(centres.shape[0]):
-            cx, cy, rr = centres[d, 0], centres[d, 1], reach[d]
-            c0, c1 = int((cx - rr) / cell_um), int((cx + rr) / cell_um)
-            r0, r1 = int((cy - rr) / cell_um), int((cy + rr) / cell_um)
-            for r in range(max(r0, 0), min(r1, n_rows - 1) + 1):
-                for c in range(max(c0, 0), min(c1, n_cols - 1) + 1):
-                    if pass_ == 0:
-                        counts[r * n_cols + c + 1] += 1
-                    else:
-                        out[fill[r * n_cols + c]] = d
-                        fill[r * n_cols + c] += 1
-        if pass_ == 0:
-            for k in range(1, counts.shape[0]):
-                counts[k] += counts[k - 1]
-    return counts, out
+    cells, discs = [np.int64(0)] * 0, [np.int64(0)] * 0
+    for d in range(centres.shape[0]):
+        cx, cy, rr = centres[d, 0], centres[d, 1], reach[d]
+        c0, c1 = int((cx - rr) / cell_um), int((cx + rr) / cell_um)
+        r0, r1 = int((cy - rr) / cell_um), int((cy + rr) / cell_um)
+        for r in range(max(r0, 0), min(r1, n_rows - 1) + 1):
+            for c in range(max(c0, 0), min(c1, n_cols - 1) + 1):
+                cells.append(np.int64(r * n_cols + c))
+                discs.append(np.int64(d))
+    return _csr(cells, discs, n_cols * n_rows)
 
 
 @cached_njit(nogil=True, error_model="numpy")
