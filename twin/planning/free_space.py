@@ -42,15 +42,22 @@ def segments_clear_of_map(clear_map, res, a, b, radius) -> np.ndarray:
 
 
 @cached_njit(nogil=True)
+def disc_reaches_segment(ax, ay, dx, dy, length2, cx, cy, reach) -> bool:
+    """The segment from (ax, ay) along (dx, dy) (``length2``: dx^2 + dy^2) passes closer than
+    ``reach`` to (cx, cy)."""
+    ox, oy = cx - ax, cy - ay
+    t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
+    ex, ey = ox - t * dx, oy - t * dy
+    return ex * ex + ey * ey < reach * reach
+
+
+@cached_njit(nogil=True)
 def _clear_of_discs(ax, ay, bx, by, centres, reach) -> bool:
     """Segment a-b keeps at least reach[d] from every centre[d]."""
     dx, dy = bx - ax, by - ay
     length2 = dx * dx + dy * dy
     for d in range(centres.shape[0]):
-        ox, oy = centres[d, 0] - ax, centres[d, 1] - ay
-        t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
-        ex, ey = ox - t * dx, oy - t * dy
-        if ex * ex + ey * ey < reach[d] * reach[d]:
+        if disc_reaches_segment(ax, ay, dx, dy, length2, centres[d, 0], centres[d, 1], reach[d]):
             return False
     return True
 

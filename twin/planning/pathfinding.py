@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from numerics.compiled import cached_njit
 from numerics.pixels import MaskPixels
-from twin.planning.free_space import FreeSpace
+from twin.planning.free_space import FreeSpace, disc_reaches_segment
 from twin.planning.ompl_space import OmplSpace
 from twin.planning.planner import Discs, PlanningWorld, path_length_um
 from twin.planning.search import parent_chain
@@ -117,11 +117,8 @@ def _edge_blocked(e, segments, edge_cells, disc_cells, centres, reach):
         cell = cells[k]
         for j in range(disc_start[cell], disc_start[cell + 1]):
             d = discs[j]
-            cx, cy, rr = centres[d, 0], centres[d, 1], reach[d]
-            ox, oy = cx - ax, cy - ay
-            t = 0.0 if length2 == 0.0 else min(max((ox * dx + oy * dy) / length2, 0.0), 1.0)
-            ex, ey = ox - t * dx, oy - t * dy
-            if ex * ex + ey * ey < rr * rr:
+            if disc_reaches_segment(ax, ay, dx, dy, length2, centres[d, 0], centres[d, 1],
+                                    reach[d]):
                 return True
     return False
 
