@@ -90,6 +90,25 @@ def _one_segment_clear(clear_map, res, ax, ay, bx, by, radius, centres, reach) -
         and _clear_of_discs(ax, ay, bx, by, centres, reach)
 
 
+@cached_njit(nogil=True)
+def _shortcut_kept(clear_map, res, path, first_radius, radius, centres, reach) -> np.ndarray:
+    """The vertices that :meth:`FreeSpace.shortcut` keeps (indices into ``path``)."""
+    kept = np.zeros(max(path.shape[0], 1), np.int64)
+    count = 1
+    i = 0
+    last = path.shape[0] - 1
+    while i < last:
+        j = last
+        r = first_radius if i == 0 else radius
+        while j > i + 1 and not _one_segment_clear(clear_map, res, path[i, 0], path[i, 1],
+                                                   path[j, 0], path[j, 1], r, centres, reach):
+            j -= 1
+        kept[count] = j
+        count += 1
+        i = j
+    return kept[:count].copy()
+
+
 _NO_CENTRES, _NO_REACH = np.zeros((0, 2)), np.zeros(0)
 
 
@@ -160,14 +179,10 @@ class FreeSpace:
     def shortcut(self, path: np.ndarray, discs: Discs) -> np.ndarray:
         """Greedy visibility shortcut: from each kept vertex jump to the farthest visible one.
         The first segment may leave a wall that the start is close to."""
-        kept = [0]
-        i = 0
-        last = len(path) - 1
-        while i < last:
-            j = last
-            radius = self.start_radius(path[0]) if i == 0 else self.radius_um
-            while j > i + 1 and not self.segment_clear(path[i], path[j], discs, radius):
-                j -= 1
-            kept.append(j)
-            i = j
+        points = np.ascontiguousarray(path, float)
+        if len(points) < 2:
+            return path[[0]]
+        kept = _shortcut_kept(self.clearance_um, self.resolution_um, points,
+                              float(self.start_radius(points[0])), self.radius_um,
+                              *self._reach_of(discs))
         return path[kept]
