@@ -343,9 +343,11 @@ class PRMStarPlanner:
         """Compile (or load) every kernel of a query now, with a throw-away disc: a first call
         on a worker would hold the GIL while numba compiles. No state changes."""
         disc = Discs(self.node_xy[:1].copy(), np.array([1.0]))
-        self.blocked_edges(disc)
         if len(self.node_xy) > 1:
-            self.free.segment_clear(self.node_xy[0], self.node_xy[1], disc)
+            ends = np.ascontiguousarray(self.node_xy[:2])
+            self.free.segment_clear(ends[0], ends[1], disc)
+            self.free.segments_clear(ends[:1], ends[1:], disc, self.radius_um)
+            self.free.shortcut(ends, disc)
         one, cost = np.zeros(1, np.int64), np.zeros(1)
         self._search(disc, one, cost, one, cost, self.node_xy[0])
 
