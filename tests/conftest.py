@@ -36,6 +36,8 @@ from tests import forked_cli
 from twin.registry import Movers
 from twin.steering import kinematics_ticks
 
+pytest_plugins = ["pytester"]  # in-process pytest runs of the planner kit's plugin
+
 
 def oemtwin(*args, timeout=900, cwd=None, env=None, fresh=False):
     """``oemtwin ARGS`` in a process of its own (text output captured, not checked).

@@ -3,9 +3,6 @@ with a shrunk counterexample, and the invariants catch what they promise to."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 from hypothesis import find, settings
@@ -100,22 +97,23 @@ def test_the_fleet_invariant_catches_two_oems_that_meet_and_spares_one_that_wait
     assert "in no time" in fleet_violations(jumping, starts, goals, world)[0]
 
 
-def _pytest(*args: str, cwd) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-p",
-                           "no:xdist", "-q", *args], capture_output=True, text=True, timeout=600,
-                          check=False, cwd=cwd)
-
-
-def test_the_pytest_plugin_runs_the_kit_s_suite_against_a_named_planner(tmp_path) -> None:
-    good = _pytest("--oemtwin-planner=grid_astar", "--oemtwin-examples=20", cwd=tmp_path)
-    assert good.returncode == 0, good.stdout + good.stderr
-    assert "3 passed" in good.stdout  # paths, blocked ends, determinism
-    bad = _pytest("--oemtwin-planner=twin.testing.broken:WrongEndpoint", "--oemtwin-examples=50",
-                  cwd=tmp_path)
-    assert bad.returncode == 1, bad.stdout + bad.stderr
-    assert "counterexample: PlanningProblem(" in bad.stdout and "not at the goal" in bad.stdout
-    unknown = _pytest("--oemtwin-planner=no_such_planner", cwd=tmp_path)
-    assert unknown.returncode == 4 and "planner 'no_such_planner'" in unknown.stderr
+def test_the_pytest_plugin_runs_the_kit_s_suite_against_a_named_planner(pytester) -> None:
+    # In this process (pytester): a fresh pytest configuration that loads the installed
+    # plugins from their entry points as `pytest` on the command line does, without the
+    # interpreter's start and imports (about 2.5 s a run).
+    good = pytester.runpytest_inprocess("-p", "no:cacheprovider", "-p", "no:xdist",
+                                        "--oemtwin-planner=grid_astar", "--oemtwin-examples=20")
+    assert good.ret == 0, good.stdout.str() + good.stderr.str()
+    good.assert_outcomes(passed=3)  # paths, blocked ends, determinism
+    bad = pytester.runpytest_inprocess("-p", "no:cacheprovider", "-p", "no:xdist",
+                                       "--oemtwin-planner=twin.testing.broken:WrongEndpoint",
+                                       "--oemtwin-examples=50")
+    assert bad.ret == 1, bad.stdout.str() + bad.stderr.str()
+    assert "counterexample: PlanningProblem(" in bad.stdout.str()
+    assert "not at the goal" in bad.stdout.str()
+    unknown = pytester.runpytest_inprocess("-p", "no:cacheprovider", "-p", "no:xdist",
+                                           "--oemtwin-planner=no_such_planner")
+    assert unknown.ret == 4 and "planner 'no_such_planner'" in unknown.stderr.str()
 
 
 def test_the_example_planner_in_examples_passes_the_kit(monkeypatch) -> None:

@@ -23,22 +23,14 @@ from twin.steering import static_capsule_clear
 
 
 @cached_njit(nogil=True)
-def _segment_clear(clear_map, res, ax, ay, bx, by, radius) -> bool:
+def segment_clear_of_map(clear_map, res, ax, ay, bx, by, radius) -> bool:
+    """A disc of ``radius`` swept from (ax, ay) to (bx, by) stays in free space."""
     dx, dy = bx - ax, by - ay
     length = math.hypot(dx, dy)
     if length == 0.0:
         return static_capsule_clear(clear_map, res, math.inf, ax, ay, 1.0, 0.0, 0.0, radius)
     return static_capsule_clear(clear_map, res, math.inf, ax, ay, dx / length, dy / length, length,
                                 radius)
-
-
-@cached_njit(nogil=True)
-def segments_clear_of_map(clear_map, res, a, b, radius) -> np.ndarray:
-    """clear[s]: a disc of ``radius`` swept along segment a[s]-b[s] stays in free space."""
-    clear = np.empty(a.shape[0], np.bool_)
-    for s in range(a.shape[0]):
-        clear[s] = _segment_clear(clear_map, res, a[s, 0], a[s, 1], b[s, 0], b[s, 1], radius)
-    return clear
 
 
 @cached_njit(nogil=True)
@@ -74,11 +66,11 @@ def segments_hit_discs(a: np.ndarray, b: np.ndarray, centres: np.ndarray, reach:
 
 @cached_njit(nogil=True)
 def _segments_clear(clear_map, res, a, b, radius, centres, reach) -> np.ndarray:
-    """clear[s]: segment a[s]-b[s] clear of the map (:func:`segments_clear_of_map`) and of the
+    """clear[s]: segment a[s]-b[s] clear of the map (:func:`segment_clear_of_map`) and of the
     discs (not :func:`segments_hit_discs`), in one call."""
     clear = np.empty(a.shape[0], np.bool_)
     for s in range(a.shape[0]):
-        clear[s] = _segment_clear(clear_map, res, a[s, 0], a[s, 1], b[s, 0], b[s, 1], radius) \
+        clear[s] = segment_clear_of_map(clear_map, res, a[s, 0], a[s, 1], b[s, 0], b[s, 1], radius) \
             and _clear_of_discs(a[s, 0], a[s, 1], b[s, 0], b[s, 1], centres, reach)
     return clear
 
@@ -86,7 +78,7 @@ def _segments_clear(clear_map, res, a, b, radius, centres, reach) -> np.ndarray:
 @cached_njit(nogil=True)
 def _one_segment_clear(clear_map, res, ax, ay, bx, by, radius, centres, reach) -> bool:
     """:func:`_segments_clear` of the one segment a-b."""
-    return _segment_clear(clear_map, res, ax, ay, bx, by, radius) \
+    return segment_clear_of_map(clear_map, res, ax, ay, bx, by, radius) \
         and _clear_of_discs(ax, ay, bx, by, centres, reach)
 
 

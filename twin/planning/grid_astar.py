@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from numerics.compiled import cached_njit
-from twin.planning.free_space import FreeSpace, segments_clear_of_map
+from twin.planning.free_space import FreeSpace, segment_clear_of_map
 from twin.planning.planner import Discs, PlanningWorld
 from twin.planning.search import parent_chain
 
@@ -37,8 +37,6 @@ def _cell_steps(free: np.ndarray, clear_map: np.ndarray, res: float, cell_um: fl
     """ok[r, c, k]: the step k from cell (r, c) is allowed."""
     rows, cols = free.shape
     ok = np.zeros((rows, cols, 8), np.bool_)
-    a = np.empty((1, 2))
-    b = np.empty((1, 2))
     for r in range(rows):
         for c in range(cols):
             if not free[r, c]:
@@ -49,9 +47,9 @@ def _cell_steps(free: np.ndarray, clear_map: np.ndarray, res: float, cell_um: fl
                     continue
                 if steps[k, 0] != 0 and steps[k, 1] != 0 and not (free[r, nc] and free[nr, c]):
                     continue
-                a[0, 0], a[0, 1] = (c + 0.5) * cell_um, (r + 0.5) * cell_um
-                b[0, 0], b[0, 1] = (nc + 0.5) * cell_um, (nr + 0.5) * cell_um
-                if segments_clear_of_map(clear_map, res, a, b, radius)[0]:
+                # the scalar check: an array a step made the allocations cost more than the check
+                if segment_clear_of_map(clear_map, res, (c + 0.5) * cell_um, (r + 0.5) * cell_um,
+                                        (nc + 0.5) * cell_um, (nr + 0.5) * cell_um, radius):
                     ok[r, c, k] = True
                     ok[nr, nc, 7 - k] = True
     return ok
