@@ -1,3 +1,4 @@
+import gc
 import math
 import os
 import subprocess
@@ -96,6 +97,17 @@ def python(code, *args, timeout=300):
     """``python -c CODE ARGS`` in a fresh interpreter (text output captured, not checked)."""
     return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
                           timeout=timeout, check=False)
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """What imports and collection made (the modules, hypothesis's strategies, the items)
+    lives to the end: out of the collector's way (``gc.freeze``), so that the full
+    collections that the tests' runs trigger walk only what the tests made: the two workers
+    spent 8.4 s in the collector over the suite, 2.8 s with this. (A realtime run unfreezes
+    everything at its end, as it undoes its own freeze: only the suite's time depends on
+    this.)"""
+    gc.collect()
+    gc.freeze()
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
