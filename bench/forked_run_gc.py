@@ -4,8 +4,8 @@
 
 Imports what the sweeps' fork server imports (``twin.fork_server_preload``, which since
 33dc4be freezes the server's objects before each fork), then forks N ``smoke`` runs twice:
-once after ``gc.unfreeze()`` (the server's objects back in the collector's generations, as
-before 33dc4be) and once with them frozen. Prints each run's wall time and the time that its
+once with each child unfreezing them first (the server's objects back in the collector's
+generations, as before 33dc4be) and once with them frozen. Prints each run's wall time and the time that its
 collections took (``gc.callbacks``), and the ratio of the medians.
 """
 
@@ -25,11 +25,15 @@ from scenarios import load_scenario
 from twin.run import run_scenario
 
 
-def _forked_run(scenario, seed: int, out: Path, time_limit_s: float) -> tuple[float, float]:
-    """(run wall s, collector s) of one run in a forked child."""
+def _forked_run(scenario, seed: int, out: Path, time_limit_s: float, frozen: bool
+                ) -> tuple[float, float]:
+    """(run wall s, collector s) of one run in a forked child (the preload's fork hook has
+    frozen this process's objects; ``frozen`` False unfreezes them in the child)."""
     receive, send = os.pipe()
     pid = os.fork()  # the parent runs no threads: as the fork server does
     if pid == 0:
+        if not frozen:
+            gc.unfreeze()
         collecting = [0.0, 0.0]
 
         def clock(phase: str, _info: dict) -> None:
@@ -59,12 +63,8 @@ def main() -> None:
     base = Path(tempfile.mkdtemp(prefix="oemtwin-forked-gc-"))
     medians = {}
     for frozen in (False, True):
-        gc.unfreeze()
-        gc.collect()
-        if frozen:
-            gc.freeze()
         runs = np.array([_forked_run(scenario, seed % 3, base / f"{frozen}-{seed}",
-                                     args.time_limit_s) for seed in range(args.runs)])
+                                     args.time_limit_s, frozen) for seed in range(args.runs)])
         medians[frozen] = np.median(runs[:, 0])
         label = "frozen  " if frozen else "unfrozen"
         print(f"{label}: runs {np.round(runs[:, 0] * 1e3).astype(int).tolist()} ms, "

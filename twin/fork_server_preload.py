@@ -25,6 +25,6 @@ load_cached_overloads()
 # object of the server goes into the collector's permanent generation: a run's collections
 # then skip what it inherited instead of walking it and writing to each object's header,
 # which copied the server's heap page by page into every run (a 30 s smoke run forked from
-# the server spent about 200 ms in the collector, 3 ms with this).
+# the server spent 76 to 215 ms in the collector, 2 to 3 ms with this: bench/forked_run_gc.py).
 os.register_at_fork(before=gc.freeze)
 load_cached_overloads_before_each_fork()
